@@ -1,0 +1,110 @@
+"""A synthetic spectrometer for the record -> replay -> verify demo, driven by the clock topic.
+
+Per scan it captures N dark frames (lamps off), N white frames (Spectralon), then `samples` sample
+frames of a target whose iron-oxide fraction drifts, one capture every `period_ms` of clock time.
+Noise comes only from the generator the host gives the node, so replay reproduces every count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.messages import pb, set_repeated
+from prospect_flow.node import Node
+
+H, C, KB = 6.626e-34, 2.998e8, 1.381e-23
+
+
+def wavelength_axis(bands: int) -> np.ndarray:
+    """A grating spectrometer's pixel -> wavelength polynomial over 500-1100 nm."""
+    x = np.arange(bands, dtype=np.float64) / max(bands - 1, 1)
+    return 500.0 + 590.0 * x + 12.0 * x * (1.0 - x)
+
+
+def halogen(wl_nm: np.ndarray, temperature_k: float = 3000.0) -> np.ndarray:
+    lam = wl_nm * 1e-9
+    planck = 1.0 / (lam**5 * (np.exp(H * C / (lam * KB * temperature_k)) - 1.0))
+    return planck / planck.max()
+
+
+def target_reflectance(wl_nm: np.ndarray, iron_fraction: float) -> np.ndarray:
+    """Gypsum (bright, flat) mixed with iron oxide (red rise, ~900 nm absorption)."""
+    gypsum = 0.92 - 0.05 * (wl_nm - 500.0) / 600.0
+    rise = 0.08 + 0.5 / (1.0 + np.exp(-(wl_nm - 580.0) / 25.0))
+    iron = rise - 0.18 * np.exp(-0.5 * ((wl_nm - 900.0) / 60.0) ** 2)
+    return (1.0 - iron_fraction) * gypsum + iron_fraction * iron
+
+
+@dataclass(frozen=True, slots=True)
+class Params:
+    scan_id: str = "demo"
+    period_ms: int = 50
+    references: int = 10
+    samples: int = 40
+    bands: int = 256
+    integration_time_us: int = 20_000
+    max_count: float = 65535.0
+    dark_level: float = 1500.0
+    signal_counts: float = 40_000.0
+    read_noise: float = 12.0
+
+
+class DemoSpectrometer(Node):
+    name = "demo_spectrometer"
+    inputs = (topics.CLOCK.key,)
+    outputs = (topics.SPECTRUM_RAW.key,)
+    Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        p = self.params
+        self.wavelengths = wavelength_axis(p.bands)
+        self.response = halogen(self.wavelengths) * np.exp(-0.5 * ((self.wavelengths - 750.0) / 260.0) ** 2)
+        self.plan = [pb.SPECTRUM_DARK] * p.references + [pb.SPECTRUM_WHITE] * p.references
+        self.plan += [pb.SPECTRUM_SAMPLE] * p.samples
+        self.done = 0
+        self.next_due_ns: int | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.done >= len(self.plan)
+
+    def on_message(self, topic, msg):
+        if self.next_due_ns is None:
+            self.next_due_ns = msg.stamp_ns
+        out = []
+        while not self.finished and self.next_due_ns <= msg.stamp_ns:
+            out.append((topics.SPECTRUM_RAW.key, self.capture(self.next_due_ns)))
+            self.next_due_ns += self.params.period_ms * 1_000_000
+        return out
+
+    def capture(self, stamp_ns: int) -> pb.RawSpectrum:
+        p, rng = self.params, self.ctx.rng
+        kind = self.plan[self.done]
+        index = self.done
+        self.done += 1
+        scale = p.integration_time_us / 20_000
+        dark = p.dark_level + 0.02 * p.integration_time_us * np.ones_like(self.wavelengths)
+        if kind == pb.SPECTRUM_DARK:
+            signal = np.zeros_like(self.wavelengths)
+        elif kind == pb.SPECTRUM_WHITE:
+            signal = 0.99 * p.signal_counts * scale * self.response
+        else:
+            k = index - 2 * p.references
+            fraction = 0.5 + 0.45 * np.sin(2 * np.pi * k / max(p.samples, 1))
+            signal = p.signal_counts * scale * self.response * target_reflectance(self.wavelengths, fraction)
+        shot = rng.normal(0.0, 1.0, signal.shape) * np.sqrt(np.maximum(signal, 0.0))
+        counts = np.clip(dark + signal + shot + rng.normal(0.0, p.read_noise, signal.shape), 0.0, p.max_count)
+        msg = pb.RawSpectrum(
+            kind=kind, integration_time_us=p.integration_time_us, max_count=p.max_count,
+            capture_index=index if kind != pb.SPECTRUM_SAMPLE else 0,
+        )
+        msg.header.stamp_ns = stamp_ns
+        msg.header.scan_id = p.scan_id
+        msg.header.acquisition_id = index + 1
+        set_repeated(msg.counts, np.round(counts, 1))
+        set_repeated(msg.wavelengths_nm, self.wavelengths)
+        return msg

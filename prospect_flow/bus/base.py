@@ -1,0 +1,81 @@
+"""What every bus carries and offers: envelopes of encoded messages, publish, subscribe, query."""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from google.protobuf.message import Message
+
+from prospect_flow.errors import MessageError
+from prospect_flow.messages import codec
+
+# Zenoh attachment: the sample's own timestamp and the publisher's per-topic sequence number.
+_ATTACHMENT = struct.Struct("<qQ")
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """One encoded message: what the bus carries, the recorder writes and replay re-feeds."""
+
+    topic: str
+    schema: str
+    payload: bytes
+    stamp_ns: int
+    sequence: int = 0
+
+    @classmethod
+    def of(cls, topic: str, msg: Message, *, sequence: int = 0) -> Envelope:
+        return cls(topic, codec.schema_name(msg), codec.encode(msg), codec.stamp_ns(msg), sequence)
+
+    def decode(self) -> Message:
+        return codec.decode(self.schema, self.payload, topic=self.topic)
+
+    def attachment(self) -> bytes:
+        return _ATTACHMENT.pack(self.stamp_ns, self.sequence)
+
+    @staticmethod
+    def parse_attachment(data: bytes | None) -> tuple[int, int]:
+        if data is None or len(data) != _ATTACHMENT.size:
+            raise MessageError(f"sample attachment must be {_ATTACHMENT.size} bytes (stamp, sequence)")
+        return _ATTACHMENT.unpack(data)
+
+
+Handler = Callable[[Envelope], None]
+QueryHandler = Callable[[bytes], bytes]
+
+
+class Subscription(Protocol):
+    def close(self) -> None: ...
+
+
+class Bus(Protocol):
+    """Pub/sub with queries; ZenohBus (live) and InProcessBus (tests, replay) implement it."""
+
+    def publish(self, topic: str, msg: Message) -> None: ...
+
+    def publish_envelope(self, envelope: Envelope) -> None: ...
+
+    def subscribe(self, pattern: str, handler: Handler) -> Subscription: ...
+
+    def serve(self, key: str, handler: QueryHandler) -> Subscription: ...
+
+    def query(self, key: str, payload: bytes = b"", *, timeout_s: float = 5.0) -> list[bytes]: ...
+
+    def close(self) -> None: ...
+
+
+class SequenceCounter:
+    """Per-topic sequence numbers of one publisher, starting at 1."""
+
+    __slots__ = ("_next",)
+
+    def __init__(self) -> None:
+        self._next: dict[str, int] = {}
+
+    def __call__(self, topic: str) -> int:
+        n = self._next.get(topic, 1)
+        self._next[topic] = n + 1
+        return n

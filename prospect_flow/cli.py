@@ -1,0 +1,218 @@
+"""`prospect`: record, info, recover, replay, node, demo. Errors are one line; --debug shows tracebacks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from pathlib import Path
+
+from prospect_flow.errors import ConfigError, ProspectError
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh (default: peer on loopback, rendezvous port 7447 or $PROSPECT_ZENOH_PORT)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a Zenoh JSON5 config (auth, TLS, ACL)")
+
+
+def _zenoh_config(args):
+    from prospect_flow.bus.zenoh_bus import ZenohConfig
+
+    return ZenohConfig(mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
+                       config_file=args.zenoh_config)
+
+
+def _key_values(items: list[str], *, nested: bool) -> dict:
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected {'NODE.KEY' if nested else 'KEY'}=VALUE")
+        if nested:
+            node, dot, param = key.partition(".")
+            if not dot:
+                raise ConfigError(f"--set {item!r}: expected NODE.KEY=VALUE")
+            out.setdefault(node, {})[param] = value
+        else:
+            out[key] = value
+    return out
+
+
+def cmd_record(args) -> int:
+    from prospect_flow.launch import run_recorder, stop_on_signals
+    from prospect_flow.recording.recorder import RecordConfig
+
+    if args.out.exists() and not args.force:
+        raise ConfigError(f"{args.out} exists; pass --force to overwrite it")
+    config = RecordConfig(args.out, patterns=tuple(args.topics or ["prospect/**"]), excludes=tuple(args.exclude),
+                          fsync=args.fsync)
+    stop = stop_on_signals()
+    print(f"recording {', '.join(config.patterns)} to {args.out} (Ctrl-C to stop)", file=sys.stderr)
+    health = run_recorder(config, zenoh=_zenoh_config(args), stop=stop)
+    print(f"wrote {health.processed} messages on {len(health.topic_counts)} topics to {args.out}; "
+          f"{health.dropped} dropped", file=sys.stderr)
+    return 0
+
+
+def cmd_info(args) -> int:
+    from prospect_flow.recording.tools import info
+
+    result = info(args.file)
+    if args.json:
+        print(json.dumps(result.as_dict(), indent=2))
+        return 0 if result.complete else 1
+    print(f"file:      {result.path} ({result.size_bytes} bytes)")
+    if not result.complete:
+        print(f"WARNING:   incomplete recording: {result.salvage}; run `prospect recover`")
+    print(f"duration:  {result.duration_s:.3f} s   messages: {result.message_count}   chunks: {result.chunk_count}")
+    width = max((len(t.topic) for t in result.topics), default=5)
+    for t in result.topics:
+        print(f"  {t.topic:<{width}}  {t.count:>8}  {t.rate_hz:>9.2f} Hz  {t.schema}")
+    return 0 if result.complete else 1
+
+
+def cmd_recover(args) -> int:
+    from prospect_flow.recording.tools import recover
+
+    report = recover(args.input, args.output)
+    print(f"recovered {args.output}: {report.summary_line()}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from prospect_flow.node import load_node
+    from prospect_flow.replay import node_specs, play, reprocess, verify
+
+    if args.nodes:
+        if args.out is None:
+            raise ConfigError("replay --nodes needs --out OUT.mcap")
+        from prospect_flow.recording.reader import RecordingReader
+
+        with RecordingReader(args.input) as reader:
+            infos = reader.node_infos()
+        names = [n for n in args.nodes.split(",") if n]
+        specs = node_specs(names, infos, registry=load_node, overrides=_key_values(args.set, nested=True),
+                           seed=args.seed)
+        result = reprocess(args.input, args.out, specs)
+        derived = ", ".join(f"{t} {n}" for t, n in sorted(result.derived.items())) or "nothing"
+        print(f"reprocessed {','.join(names)}: fed {result.fed} inputs, derived {derived} -> {args.out}")
+        if args.verify:
+            divergence, compared = verify(args.input, args.out, result.derived_patterns())
+            if divergence is not None:
+                print(f"prospect: verify: first divergent message: {divergence}", file=sys.stderr)
+                return 3
+            print(f"verify: {sum(compared.values())} derived messages identical to the recording")
+        return 0
+    if args.verify or args.out or args.set:
+        raise ConfigError("--out, --verify and --set go with --nodes")
+    from prospect_flow.bus.zenoh_bus import ZenohBus
+    from prospect_flow import topics
+    from prospect_flow.launch import stop_on_signals
+
+    stop = stop_on_signals()
+    with ZenohBus(_zenoh_config(args)) as bus:
+        result = play(args.input, bus, rate=args.rate, max_speed=args.max_speed, patterns=args.topics or None,
+                      loop=args.loop, start_s=args.start, stop=stop)
+        bus.query(topics.sync_key("*"), timeout_s=5.0)  # barrier: recorders have written what we sent
+    print(f"published {result.published} messages on {len(result.counts)} topics")
+    return 0
+
+
+def cmd_node(args) -> int:
+    from prospect_flow.launch import run_node, stop_on_signals
+
+    stop = stop_on_signals()
+    run_node(args.name, seed=args.seed, overrides=_key_values(args.set, nested=False), zenoh=_zenoh_config(args),
+             stop=stop)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from prospect_flow.launch import run_demo
+
+    res = run_demo(args.out, seed=args.seed, samples=args.samples, in_process=args.in_process,
+                   log=lambda s: print(s, file=sys.stderr))
+    print(f"recorded {res.recording}:")
+    for topic, n in res.counts.items():
+        print(f"  {topic:<36} {n:>6}")
+    print(f"replayed the calibrator into {res.replayed}: {res.verified} derived messages identical to the live run")
+    print(f"two replays byte-identical: {'yes' if res.deterministic else 'NO'}")
+    return 0 if res.deterministic else 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="prospect", description="PROSPECT robot spectroscopy dataflow")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("record", help="record bus topics to MCAP")
+    r.add_argument("out", type=Path, metavar="OUT.mcap")
+    r.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
+    r.add_argument("--exclude", nargs="+", default=[], metavar="PATTERN")
+    r.add_argument("--fsync", action="store_true", help="fsync every chunk (survives power loss, slower)")
+    r.add_argument("--force", action="store_true", help="overwrite OUT")
+    _zenoh_args(r)
+    r.set_defaults(func=cmd_record)
+
+    i = sub.add_parser("info", help="what a recording holds")
+    i.add_argument("file", type=Path)
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_info)
+
+    rc = sub.add_parser("recover", help="salvage a truncated or corrupt recording")
+    rc.add_argument("input", type=Path)
+    rc.add_argument("output", type=Path)
+    rc.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", help="re-publish a recording, or reprocess it through nodes")
+    rp.add_argument("input", type=Path)
+    speed = rp.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0)
+    speed.add_argument("--max-speed", action="store_true")
+    rp.add_argument("--topics", nargs="+", metavar="PATTERN")
+    rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
+    rp.add_argument("--nodes", metavar="NAME[,NAME]", help="reprocess: feed these nodes' recorded inputs")
+    rp.add_argument("--out", type=Path, metavar="OUT.mcap")
+    rp.add_argument("--verify", action="store_true", help="compare derived topics with the recording")
+    rp.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE")
+    rp.add_argument("--seed", type=int, help="override the recorded seeds")
+    _zenoh_args(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    n = sub.add_parser("node", help="run one node over Zenoh")
+    n.add_argument("name")
+    n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    _zenoh_args(n)
+    n.set_defaults(func=cmd_node)
+
+    d = sub.add_parser("demo", help="record -> replay -> verify with the demo spectrometer and calibrator")
+    d.add_argument("--out", type=Path, default=Path("out/demo"))
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--samples", type=int, default=40)
+    d.add_argument("--in-process", action="store_true", help="one process, in-process bus")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ProspectError as e:
+        if args.debug:
+            traceback.print_exc()
+        print(f"prospect: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,362 @@
+from foxglove_schemas_protobuf import Pose_pb2 as _Pose_pb2
+from foxglove_schemas_protobuf import Point3_pb2 as _Point3_pb2
+from foxglove_schemas_protobuf import Vector3_pb2 as _Vector3_pb2
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class ToFStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    TOF_VALID: _ClassVar[ToFStatus]
+    TOF_SIGMA_FAIL: _ClassVar[ToFStatus]
+    TOF_SIGNAL_FAIL: _ClassVar[ToFStatus]
+    TOF_OUT_OF_BOUNDS: _ClassVar[ToFStatus]
+    TOF_PHASE_OUT_OF_LIMITS: _ClassVar[ToFStatus]
+    TOF_HARDWARE_FAIL: _ClassVar[ToFStatus]
+    TOF_NO_WRAP_CHECK: _ClassVar[ToFStatus]
+    TOF_WRAP_TARGET_FAIL: _ClassVar[ToFStatus]
+    TOF_PROCESSING_FAIL: _ClassVar[ToFStatus]
+    TOF_CROSSTALK_FAIL: _ClassVar[ToFStatus]
+    TOF_NO_SENSOR: _ClassVar[ToFStatus]
+
+class SpectrumKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SPECTRUM_SAMPLE: _ClassVar[SpectrumKind]
+    SPECTRUM_DARK: _ClassVar[SpectrumKind]
+    SPECTRUM_WHITE: _ClassVar[SpectrumKind]
+
+class ScanState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SCAN_UNKNOWN: _ClassVar[ScanState]
+    SCAN_STARTED: _ClassVar[ScanState]
+    SCAN_REFERENCES: _ClassVar[ScanState]
+    SCAN_PLANNING: _ClassVar[ScanState]
+    SCAN_ACQUIRING: _ClassVar[ScanState]
+    SCAN_VIEWPOINT_DONE: _ClassVar[ScanState]
+    SCAN_VIEWPOINT_SKIPPED: _ClassVar[ScanState]
+    SCAN_FINISHED: _ClassVar[ScanState]
+    SCAN_ABORTED: _ClassVar[ScanState]
+    SCAN_ERROR: _ClassVar[ScanState]
+TOF_VALID: ToFStatus
+TOF_SIGMA_FAIL: ToFStatus
+TOF_SIGNAL_FAIL: ToFStatus
+TOF_OUT_OF_BOUNDS: ToFStatus
+TOF_PHASE_OUT_OF_LIMITS: ToFStatus
+TOF_HARDWARE_FAIL: ToFStatus
+TOF_NO_WRAP_CHECK: ToFStatus
+TOF_WRAP_TARGET_FAIL: ToFStatus
+TOF_PROCESSING_FAIL: ToFStatus
+TOF_CROSSTALK_FAIL: ToFStatus
+TOF_NO_SENSOR: ToFStatus
+SPECTRUM_SAMPLE: SpectrumKind
+SPECTRUM_DARK: SpectrumKind
+SPECTRUM_WHITE: SpectrumKind
+SCAN_UNKNOWN: ScanState
+SCAN_STARTED: ScanState
+SCAN_REFERENCES: ScanState
+SCAN_PLANNING: ScanState
+SCAN_ACQUIRING: ScanState
+SCAN_VIEWPOINT_DONE: ScanState
+SCAN_VIEWPOINT_SKIPPED: ScanState
+SCAN_FINISHED: ScanState
+SCAN_ABORTED: ScanState
+SCAN_ERROR: ScanState
+
+class Header(_message.Message):
+    __slots__ = ("stamp_ns", "scan_id", "viewpoint_index", "acquisition_id", "frame_id")
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    SCAN_ID_FIELD_NUMBER: _ClassVar[int]
+    VIEWPOINT_INDEX_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_ID_FIELD_NUMBER: _ClassVar[int]
+    FRAME_ID_FIELD_NUMBER: _ClassVar[int]
+    stamp_ns: int
+    scan_id: str
+    viewpoint_index: int
+    acquisition_id: int
+    frame_id: str
+    def __init__(self, stamp_ns: _Optional[int] = ..., scan_id: _Optional[str] = ..., viewpoint_index: _Optional[int] = ..., acquisition_id: _Optional[int] = ..., frame_id: _Optional[str] = ...) -> None: ...
+
+class NdArray(_message.Message):
+    __slots__ = ("dtype", "shape", "data")
+    DTYPE_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    dtype: str
+    shape: _containers.RepeatedScalarFieldContainer[int]
+    data: bytes
+    def __init__(self, dtype: _Optional[str] = ..., shape: _Optional[_Iterable[int]] = ..., data: _Optional[bytes] = ...) -> None: ...
+
+class Clock(_message.Message):
+    __slots__ = ("stamp_ns", "rate")
+    STAMP_NS_FIELD_NUMBER: _ClassVar[int]
+    RATE_FIELD_NUMBER: _ClassVar[int]
+    stamp_ns: int
+    rate: float
+    def __init__(self, stamp_ns: _Optional[int] = ..., rate: _Optional[float] = ...) -> None: ...
+
+class StewartPose(_message.Message):
+    __slots__ = ("header", "pose")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    POSE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    pose: _Pose_pb2.Pose
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
+
+class ServoCommand(_message.Message):
+    __slots__ = ("header", "command_id", "goal_rad", "goal_ticks", "pose")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    GOAL_RAD_FIELD_NUMBER: _ClassVar[int]
+    GOAL_TICKS_FIELD_NUMBER: _ClassVar[int]
+    POSE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    goal_rad: _containers.RepeatedScalarFieldContainer[float]
+    goal_ticks: _containers.RepeatedScalarFieldContainer[int]
+    pose: StewartPose
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., goal_rad: _Optional[_Iterable[float]] = ..., goal_ticks: _Optional[_Iterable[int]] = ..., pose: _Optional[_Union[StewartPose, _Mapping]] = ...) -> None: ...
+
+class ServoState(_message.Message):
+    __slots__ = ("header", "command_id", "present_rad", "present_ticks", "hardware_error", "torque_enabled")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    PRESENT_RAD_FIELD_NUMBER: _ClassVar[int]
+    PRESENT_TICKS_FIELD_NUMBER: _ClassVar[int]
+    HARDWARE_ERROR_FIELD_NUMBER: _ClassVar[int]
+    TORQUE_ENABLED_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    present_rad: _containers.RepeatedScalarFieldContainer[float]
+    present_ticks: _containers.RepeatedScalarFieldContainer[int]
+    hardware_error: _containers.RepeatedScalarFieldContainer[int]
+    torque_enabled: bool
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., present_rad: _Optional[_Iterable[float]] = ..., present_ticks: _Optional[_Iterable[int]] = ..., hardware_error: _Optional[_Iterable[int]] = ..., torque_enabled: _Optional[bool] = ...) -> None: ...
+
+class ToFRanges(_message.Message):
+    __slots__ = ("header", "sequence", "distance_m", "status", "lamps_on")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    LAMPS_ON_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    sequence: int
+    distance_m: _containers.RepeatedScalarFieldContainer[float]
+    status: _containers.RepeatedScalarFieldContainer[ToFStatus]
+    lamps_on: bool
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sequence: _Optional[int] = ..., distance_m: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[ToFStatus, str]]] = ..., lamps_on: _Optional[bool] = ...) -> None: ...
+
+class LampCommand(_message.Message):
+    __slots__ = ("header", "command_id", "on")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    ON_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    on: bool
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., on: _Optional[bool] = ...) -> None: ...
+
+class LampState(_message.Message):
+    __slots__ = ("header", "command_id", "on", "output_fraction")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    ON_FIELD_NUMBER: _ClassVar[int]
+    OUTPUT_FRACTION_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    on: bool
+    output_fraction: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., on: _Optional[bool] = ..., output_fraction: _Optional[float] = ...) -> None: ...
+
+class RawSpectrum(_message.Message):
+    __slots__ = ("header", "kind", "counts", "wavelengths_nm", "integration_time_us", "max_count", "capture_index")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    COUNTS_FIELD_NUMBER: _ClassVar[int]
+    WAVELENGTHS_NM_FIELD_NUMBER: _ClassVar[int]
+    INTEGRATION_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    MAX_COUNT_FIELD_NUMBER: _ClassVar[int]
+    CAPTURE_INDEX_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    kind: SpectrumKind
+    counts: _containers.RepeatedScalarFieldContainer[float]
+    wavelengths_nm: _containers.RepeatedScalarFieldContainer[float]
+    integration_time_us: int
+    max_count: float
+    capture_index: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[SpectrumKind, str]] = ..., counts: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., max_count: _Optional[float] = ..., capture_index: _Optional[int] = ...) -> None: ...
+
+class ReferenceSpectrum(_message.Message):
+    __slots__ = ("header", "kind", "reference_id", "median_counts", "wavelengths_nm", "integration_time_us", "captures")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    REFERENCE_ID_FIELD_NUMBER: _ClassVar[int]
+    MEDIAN_COUNTS_FIELD_NUMBER: _ClassVar[int]
+    WAVELENGTHS_NM_FIELD_NUMBER: _ClassVar[int]
+    INTEGRATION_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    CAPTURES_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    kind: SpectrumKind
+    reference_id: str
+    median_counts: _containers.RepeatedScalarFieldContainer[float]
+    wavelengths_nm: _containers.RepeatedScalarFieldContainer[float]
+    integration_time_us: int
+    captures: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[SpectrumKind, str]] = ..., reference_id: _Optional[str] = ..., median_counts: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., captures: _Optional[int] = ...) -> None: ...
+
+class CalibratedSpectrum(_message.Message):
+    __slots__ = ("header", "reflectance", "wavelengths_nm", "integration_time_us", "dark_id", "white_id")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    REFLECTANCE_FIELD_NUMBER: _ClassVar[int]
+    WAVELENGTHS_NM_FIELD_NUMBER: _ClassVar[int]
+    INTEGRATION_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    DARK_ID_FIELD_NUMBER: _ClassVar[int]
+    WHITE_ID_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    reflectance: _containers.RepeatedScalarFieldContainer[float]
+    wavelengths_nm: _containers.RepeatedScalarFieldContainer[float]
+    integration_time_us: int
+    dark_id: str
+    white_id: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., reflectance: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., dark_id: _Optional[str] = ..., white_id: _Optional[str] = ...) -> None: ...
+
+class Viewpoint(_message.Message):
+    __slots__ = ("header", "index", "surface_point", "normal", "probe_pose", "arm_pose", "stewart_pose", "feasible", "reason")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    INDEX_FIELD_NUMBER: _ClassVar[int]
+    SURFACE_POINT_FIELD_NUMBER: _ClassVar[int]
+    NORMAL_FIELD_NUMBER: _ClassVar[int]
+    PROBE_POSE_FIELD_NUMBER: _ClassVar[int]
+    ARM_POSE_FIELD_NUMBER: _ClassVar[int]
+    STEWART_POSE_FIELD_NUMBER: _ClassVar[int]
+    FEASIBLE_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    index: int
+    surface_point: _Point3_pb2.Point3
+    normal: _Vector3_pb2.Vector3
+    probe_pose: _Pose_pb2.Pose
+    arm_pose: _Pose_pb2.Pose
+    stewart_pose: _Pose_pb2.Pose
+    feasible: bool
+    reason: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+
+class ViewpointPlan(_message.Message):
+    __slots__ = ("header", "mode", "voxel_m", "scan_distance_m", "viewpoints", "coverage")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    VOXEL_M_FIELD_NUMBER: _ClassVar[int]
+    SCAN_DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
+    VIEWPOINTS_FIELD_NUMBER: _ClassVar[int]
+    COVERAGE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    mode: str
+    voxel_m: float
+    scan_distance_m: float
+    viewpoints: _containers.RepeatedCompositeFieldContainer[Viewpoint]
+    coverage: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., mode: _Optional[str] = ..., voxel_m: _Optional[float] = ..., scan_distance_m: _Optional[float] = ..., viewpoints: _Optional[_Iterable[_Union[Viewpoint, _Mapping]]] = ..., coverage: _Optional[float] = ...) -> None: ...
+
+class Association(_message.Message):
+    __slots__ = ("header", "cloud_id", "point_indices", "depth_m", "probe_pose")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    CLOUD_ID_FIELD_NUMBER: _ClassVar[int]
+    POINT_INDICES_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_M_FIELD_NUMBER: _ClassVar[int]
+    PROBE_POSE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    cloud_id: str
+    point_indices: NdArray
+    depth_m: float
+    probe_pose: _Pose_pb2.Pose
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., point_indices: _Optional[_Union[NdArray, _Mapping]] = ..., depth_m: _Optional[float] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
+
+class SpectralCloud(_message.Message):
+    __slots__ = ("header", "cloud_id", "points", "reflectance", "observation_count", "wavelengths_nm")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    CLOUD_ID_FIELD_NUMBER: _ClassVar[int]
+    POINTS_FIELD_NUMBER: _ClassVar[int]
+    REFLECTANCE_FIELD_NUMBER: _ClassVar[int]
+    OBSERVATION_COUNT_FIELD_NUMBER: _ClassVar[int]
+    WAVELENGTHS_NM_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    cloud_id: str
+    points: NdArray
+    reflectance: NdArray
+    observation_count: NdArray
+    wavelengths_nm: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., points: _Optional[_Union[NdArray, _Mapping]] = ..., reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., observation_count: _Optional[_Union[NdArray, _Mapping]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class ScanEvent(_message.Message):
+    __slots__ = ("header", "state", "reason", "source")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    state: ScanState
+    reason: str
+    source: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., state: _Optional[_Union[ScanState, str]] = ..., reason: _Optional[str] = ..., source: _Optional[str] = ...) -> None: ...
+
+class NodeInfo(_message.Message):
+    __slots__ = ("header", "name", "seed", "params", "inputs", "outputs", "host", "pid")
+    class ParamsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: str
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[str] = ...) -> None: ...
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
+    PARAMS_FIELD_NUMBER: _ClassVar[int]
+    INPUTS_FIELD_NUMBER: _ClassVar[int]
+    OUTPUTS_FIELD_NUMBER: _ClassVar[int]
+    HOST_FIELD_NUMBER: _ClassVar[int]
+    PID_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    name: str
+    seed: int
+    params: _containers.ScalarMap[str, str]
+    inputs: _containers.RepeatedScalarFieldContainer[str]
+    outputs: _containers.RepeatedScalarFieldContainer[str]
+    host: str
+    pid: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., name: _Optional[str] = ..., seed: _Optional[int] = ..., params: _Optional[_Mapping[str, str]] = ..., inputs: _Optional[_Iterable[str]] = ..., outputs: _Optional[_Iterable[str]] = ..., host: _Optional[str] = ..., pid: _Optional[int] = ...) -> None: ...
+
+class Health(_message.Message):
+    __slots__ = ("header", "source", "received", "processed", "dropped", "decode_errors", "handler_errors", "queue_depth", "topic_counts")
+    class TopicCountsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    RECEIVED_FIELD_NUMBER: _ClassVar[int]
+    PROCESSED_FIELD_NUMBER: _ClassVar[int]
+    DROPPED_FIELD_NUMBER: _ClassVar[int]
+    DECODE_ERRORS_FIELD_NUMBER: _ClassVar[int]
+    HANDLER_ERRORS_FIELD_NUMBER: _ClassVar[int]
+    QUEUE_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    TOPIC_COUNTS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    source: str
+    received: int
+    processed: int
+    dropped: int
+    decode_errors: int
+    handler_errors: int
+    queue_depth: int
+    topic_counts: _containers.ScalarMap[str, int]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., source: _Optional[str] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., decode_errors: _Optional[int] = ..., handler_errors: _Optional[int] = ..., queue_depth: _Optional[int] = ..., topic_counts: _Optional[_Mapping[str, int]] = ...) -> None: ...

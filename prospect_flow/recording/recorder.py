@@ -1,0 +1,106 @@
+"""The recorder: subscribes to the bus and writes every sample, with its schema, to MCAP."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from prospect_flow import topics
+from prospect_flow.bus.base import Envelope
+from prospect_flow.errors import MessageError
+from prospect_flow.messages import pb
+from prospect_flow.recording.writer import McapWriter
+
+
+@dataclass(frozen=True, slots=True)
+class RecordConfig:
+    path: Path
+    patterns: tuple[str, ...] = (topics.ALL,)
+    excludes: tuple[str, ...] = ()
+    name: str = "recorder"
+    flush_interval_s: float = 0.25  # bounds what a SIGKILL loses
+    fsync: bool = False
+    health_period_s: float = 1.0
+
+
+class Recorder:
+    """Bind an McapWriter to a bus. All writes happen on the bus's worker thread, in arrival order.
+
+    `<sync key>` queries (see topics.sync_key) answer with a Health message once everything received
+    before the query is written: a barrier for tests, benchmarks and launchers."""
+
+    def __init__(self, bus, config: RecordConfig) -> None:
+        self.bus = bus
+        self.config = config
+        self.writer = McapWriter(config.path, flush_interval_s=config.flush_interval_s, fsync=config.fsync)
+        self.received = 0
+        self._last_log = 0
+        self._next_health = time.monotonic() + config.health_period_s
+        self._health_topic = topics.HEALTH.key_for(config.name)
+        self._subs = [bus.subscribe(p, self._on_envelope) for p in config.patterns]
+        self._subs.append(bus.serve(topics.sync_key(config.name), self._on_sync))
+        dispatcher = getattr(bus, "dispatcher", None)
+        if dispatcher is not None:
+            dispatcher.add_idle_hook(self._on_idle)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _on_envelope(self, env: Envelope) -> None:
+        if self.writer.closed:
+            return
+        if any(topics.intersects(p, env.topic) for p in self.config.excludes):
+            return
+        self.received += 1
+        if not env.schema:
+            try:
+                env = Envelope(env.topic, topics.lookup(env.topic).schema, env.payload, env.stamp_ns, env.sequence)
+            except MessageError:
+                pass
+        now = time.time_ns()
+        self._last_log = now if now > self._last_log else self._last_log
+        self.writer.write(env, self._last_log)
+        if time.monotonic() >= self._next_health:
+            self._publish_health()
+
+    def health(self) -> pb.Health:
+        dispatcher = getattr(self.bus, "dispatcher", None)
+        msg = pb.Health(
+            source=self.config.name,
+            received=dispatcher.received if dispatcher else self.received,
+            processed=self.writer.written,
+            dropped=dispatcher.dropped if dispatcher else 0,
+            queue_depth=dispatcher.depth if dispatcher else 0,
+        )
+        msg.header.stamp_ns = time.time_ns()
+        msg.topic_counts.update(self.writer.counts)
+        return msg
+
+    def _publish_health(self) -> None:
+        self._next_health = time.monotonic() + self.config.health_period_s
+        self.bus.publish(self._health_topic, self.health())
+
+    def _on_idle(self) -> None:
+        if self.writer.closed:
+            return
+        self.writer.tick()
+        if time.monotonic() >= self._next_health:
+            self._publish_health()
+
+    def _on_sync(self, payload: bytes) -> bytes:
+        return self.health().SerializeToString()
+
+    def close(self) -> None:
+        """Stop subscribing, write what was already received, then the summary."""
+        for s in self._subs:
+            s.close()
+        self._subs = []
+        dispatcher = getattr(self.bus, "dispatcher", None)
+        if dispatcher is not None:
+            dispatcher.submit_control(self.writer.close)
+            dispatcher.drain()
+        self.writer.close()
