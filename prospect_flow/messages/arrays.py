@@ -12,7 +12,7 @@ _ALLOWED = {"<f8", "<f4", "<i8", "<i4", "<u8", "<u4", "<i2", "<u2", "|u1", "|i1"
 
 def to_ndarray(array: np.ndarray, out: pb.NdArray | None = None) -> pb.NdArray:
     """Pack an array as little-endian bytes with dtype and shape."""
-    a = np.ascontiguousarray(array)
+    a = np.asarray(array, order="C")  # (ascontiguousarray would turn a 0-d array into 1-d)
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
     dtype = a.dtype.str

@@ -101,6 +101,13 @@ class Recorder:
         self._subs = []
         dispatcher = getattr(self.bus, "dispatcher", None)
         if dispatcher is not None:
-            dispatcher.submit_control(self.writer.close)
+            dispatcher.submit_control(self._finish)
             dispatcher.drain()
+        self._finish()
+
+    def _finish(self) -> None:
+        if self.writer.closed:
+            return
+        final = self.health()  # the file always ends with the recorder's own final counters
+        self.writer.write_message(self._health_topic, final, max(self._last_log, final.header.stamp_ns))
         self.writer.close()

@@ -1,0 +1,64 @@
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def zenoh_port(monkeypatch) -> int:
+    """A private rendezvous port for this test, for its own sessions and the processes it starts."""
+    port = free_port()
+    monkeypatch.setenv("PROSPECT_ZENOH_PORT", str(port))
+    return port
+
+
+def prospect(*args: str, timeout: float = 120, check: bool = False) -> subprocess.CompletedProcess:
+    """Run the real CLI in a child process."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "prospect_flow.cli", *args],
+        capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL, env=os.environ.copy(),
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"prospect {' '.join(args)} failed ({proc.returncode}):\n{proc.stderr}")
+    return proc
+
+
+def spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "prospect_flow.cli", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL, env=os.environ.copy(),
+    )
+
+
+def wait_for_line(proc: subprocess.Popen, needle: str, stream: str = "stderr") -> str:
+    """Block until the child prints a line containing `needle` (an event, not a sleep)."""
+    pipe = getattr(proc, stream)
+    for line in pipe:
+        if needle in line:
+            return line
+    raise AssertionError(f"process exited ({proc.wait()}) before printing {needle!r}")
+
+
+@pytest.fixture(scope="session")
+def demo_recording(tmp_path_factory) -> Path:
+    """A live multi-process demo recording (recorder + two nodes over Zenoh), made once per session."""
+    out = tmp_path_factory.mktemp("demo")
+    port = free_port()
+    env = {**os.environ, "PROSPECT_ZENOH_PORT": str(port)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "prospect_flow.cli", "demo", "--out", str(out), "--samples", "12"],
+        capture_output=True, text=True, timeout=180, env=env, stdin=subprocess.DEVNULL,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out / "demo.mcap"
