@@ -1,0 +1,296 @@
+"""Arm kinematics with pinocchio: UR3 model, FK, damped least-squares IK with joint limits, reachability,
+and a coal collision check of the arm links against an object's convex hull.
+
+The only module of the package that imports pinocchio and coal. The tool frame is the Stewart base,
+a fixed offset from the arm flange (``tool0``). The end effector itself has no collision geometry.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+
+from prospect_flow.errors import ConfigError, KinematicsError, UnreachablePoseError
+from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix
+
+__all__ = ["ArmIKResult", "ArmModel", "Feasibility", "convex_hull", "ur3_urdf_path"]
+
+_UR3_URDF = Path("ur_description") / "urdf" / "ur3_robot.urdf"
+
+
+def ur3_urdf_path() -> Path:
+    """Path of the UR3 URDF shipped by example-robot-data (its cmeel wheel, a conda or robotpkg install)."""
+    roots = []
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+        roots.append(Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))))
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    roots += [
+        Path(sys.prefix) / "share" / "example-robot-data" / "robots",
+        Path("/opt/openrobots/share/example-robot-data/robots"),
+    ]
+    for root in roots:
+        if (root / _UR3_URDF).is_file():
+            return root / _UR3_URDF
+    raise ConfigError(
+        f"arm.urdf: UR3 URDF not found under {[str(r) for r in roots]}; "
+        "install example-robot-data or pass urdf_path="
+    )
+
+
+def convex_hull(points: ArrayLike) -> coal.ConvexBase:
+    """Convex hull (coal) of an object's points (n, 3) m in the arm base frame, for collision checks."""
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 4 or not np.all(np.isfinite(pts)):
+        raise KinematicsError(f"a convex hull needs at least 4 finite points (n, 3), got shape {pts.shape}")
+    vec = coal.StdVec_Vec3s()
+    vec.extend(list(pts))
+    try:
+        return coal.Convex.convexHull(vec, False, "")
+    except (RuntimeError, ValueError) as e:
+        raise KinematicsError(f"convex hull failed (points coplanar or degenerate?): {e}") from e
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Feasibility:
+    """Whether an arm tool pose is usable: ``q`` (6,) rad when feasible, else the reason."""
+
+    feasible: bool
+    q: np.ndarray | None
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ArmIKResult:
+    """Arm IK outcome: joints ``q`` (6,) rad, final errors (m, rad), iterations used, reason if failed."""
+
+    q: np.ndarray
+    success: bool
+    position_error: float
+    rotation_error: float
+    iterations: int
+    reason: str = ""
+
+    def raise_if_failed(self) -> np.ndarray:
+        """The joint vector if IK succeeded, else UnreachablePoseError with the reason."""
+        if not self.success:
+            raise UnreachablePoseError(f"arm pose unreachable: {self.reason}")
+        return self.q
+
+
+class ArmModel:
+    """A pinocchio arm model with a tool frame (the Stewart base) rigidly attached to its flange."""
+
+    __slots__ = ("_data", "_geom", "_geom_data", "_model", "lower", "tool_frame", "upper")
+
+    def __init__(
+        self,
+        model: pin.Model,
+        *,
+        flange_frame: str = "tool0",
+        tool_offset: Pose | None = None,
+        collision_model: pin.GeometryModel | None = None,
+    ):
+        if not model.existFrame(flange_frame):
+            raise ConfigError(f"arm.flange_frame: no frame {flange_frame!r} in the model")
+        offset = tool_offset or Pose(np.zeros(3), np.eye(3))
+        model = pin.Model(model)
+        flange_id = model.getFrameId(flange_frame)
+        flange = model.frames[flange_id]
+        placement = flange.placement * pin.SE3(offset.rotation, offset.translation)
+        self.tool_frame = model.addFrame(
+            pin.Frame("stewart_base", flange.parentJoint, flange_id, placement, pin.FrameType.OP_FRAME)
+        )
+        self._model = model
+        self._data = model.createData()
+        self.lower = np.array(model.lowerPositionLimit, dtype=float)
+        self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self._geom = collision_model
+        self._geom_data = None if collision_model is None else collision_model.createData()
+
+    @classmethod
+    def ur3(
+        cls,
+        *,
+        tool_offset: Pose | None = None,
+        urdf_path: str | Path | None = None,
+        collision: bool = False,
+    ) -> ArmModel:
+        """The UR3 of example-robot-data (a UR3, not the paper's UR3e: link lengths differ by < 2 cm).
+
+        ``collision`` also loads the links' collision meshes for :meth:`collisions`.
+        """
+        path = Path(urdf_path) if urdf_path is not None else ur3_urdf_path()
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+            geom = None
+            if collision:
+                # URDF meshes are package://example-robot-data/...: the package dir is above the robots dir.
+                share = next((p.parent for p in path.parents if p.name == "example-robot-data"), path.parent)
+                geom = pin.buildGeomFromUrdf(model, str(path), pin.COLLISION, package_dirs=[str(share)])
+        except (ValueError, RuntimeError) as e:
+            raise ConfigError(f"arm.urdf: cannot load {path}: {e}") from e
+        return cls(model, tool_offset=tool_offset, collision_model=geom)
+
+    @property
+    def nq(self) -> int:
+        """Number of joints."""
+        return int(self._model.nq)
+
+    def _tool(self, q: np.ndarray) -> pin.SE3:
+        pin.forwardKinematics(self._model, self._data, q)
+        return pin.updateFramePlacement(self._model, self._data, self.tool_frame)
+
+    def forward(self, q: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Tool frame pose (translation (..., 3) m, rotation (..., 3, 3)) for joints q (..., 6) rad."""
+        qs = np.asarray(q, dtype=float)
+        if qs.shape[-1:] != (self.nq,):
+            raise KinematicsError(f"joint vector must have shape (..., {self.nq}), got {qs.shape}")
+        flat = qs.reshape(-1, self.nq)
+        t = np.empty((flat.shape[0], 3))
+        r = np.empty((flat.shape[0], 3, 3))
+        for i, qi in enumerate(flat):
+            m = self._tool(qi)
+            t[i], r[i] = m.translation, m.rotation
+        return t.reshape(qs.shape[:-1] + (3,)), r.reshape(qs.shape[:-1] + (3, 3))
+
+    def joint_positions(self, q: ArrayLike) -> np.ndarray:
+        """Origins (6, 3) m of the joints in the arm base frame at joints q (6,) rad."""
+        pin.forwardKinematics(self._model, self._data, np.asarray(q, dtype=float))
+        return np.array([m.translation for m in self._data.oMi[1:]])
+
+    def within_limits(self, q: ArrayLike) -> np.ndarray:
+        """Whether joint vectors (..., 6) rad lie inside the model's joint limits."""
+        qs = np.asarray(q, dtype=float)
+        return np.all((qs >= self.lower) & (qs <= self.upper), axis=-1)
+
+    def inverse(
+        self,
+        translation: ArrayLike,
+        rotation: ArrayLike,
+        *,
+        q0: ArrayLike | None = None,
+        position_tol: float = 1e-5,
+        rotation_tol: float = 1e-4,
+        damping: float = 1e-6,
+        max_iter: int = 100,
+        restarts: int = 8,
+        seed: int = 0,
+    ) -> ArmIKResult:
+        """Joints (6,) rad putting the tool frame at translation (3,) m, rotation (3, 3), by damped LSQ.
+
+        Starts from ``q0`` (default the model's neutral configuration), then from ``restarts``
+        seeded random configurations; joints are clamped to their limits at every step. Success
+        means within ``position_tol`` m and ``rotation_tol`` rad (geodesic).
+        """
+        t_des = np.asarray(translation, dtype=float)
+        r_des = as_rotation_matrix(rotation, name="arm target rotation")
+        if t_des.shape != (3,) or r_des.shape != (3, 3) or not np.all(np.isfinite(t_des)):
+            raise KinematicsError("arm IK takes one finite target: translation (3,), rotation (3, 3)")
+        target = pin.SE3(r_des, t_des)
+        rng = np.random.default_rng(seed)
+        start = pin.neutral(self._model) if q0 is None else np.asarray(q0, dtype=float)
+        if start.shape != (self.nq,):
+            raise KinematicsError(f"q0 must have shape ({self.nq},), got {start.shape}")
+        # Random restarts within ±π: the UR joints' ±2π range only adds equivalent configurations.
+        lo, hi = np.maximum(self.lower, -math.pi), np.minimum(self.upper, math.pi)
+        best = None
+        total = 0
+        for attempt in range(restarts + 1):
+            q = np.clip(start, self.lower, self.upper) if attempt == 0 else rng.uniform(lo, hi)
+            q, pos_err, rot_err, iters = self._solve(q, target, position_tol, rotation_tol, damping, max_iter)
+            total += iters
+            if best is None or pos_err + 0.1 * rot_err < best[1] + 0.1 * best[2]:
+                best = (q, pos_err, rot_err)
+            if pos_err < position_tol and rot_err < rotation_tol:
+                return ArmIKResult(q, True, pos_err, rot_err, total)
+        q, pos_err, rot_err = best
+        return ArmIKResult(
+            q,
+            False,
+            pos_err,
+            rot_err,
+            total,
+            f"no joint solution within limits after {restarts + 1} starts "
+            f"(best {pos_err * 1e3:.2f} mm, {rot_err:.4f} rad)",
+        )
+
+    def _solve(
+        self, q: np.ndarray, target: pin.SE3, pos_tol: float, rot_tol: float, damping: float, max_iter: int
+    ) -> tuple[np.ndarray, float, float, int]:
+        model, data = self._model, self._data
+        pos_err = rot_err = math.inf
+        for it in range(1, max_iter + 1):
+            current = self._tool(q)
+            err_m = current.actInv(target)
+            pos_err = float(np.linalg.norm(target.translation - current.translation))
+            rot_err = float(np.linalg.norm(pin.log3(err_m.rotation)))
+            if pos_err < pos_tol and rot_err < rot_tol:
+                return q, pos_err, rot_err, it
+            err = pin.log6(err_m).vector
+            jac = pin.computeFrameJacobian(model, data, q, self.tool_frame, pin.LOCAL)
+            jac = pin.Jlog6(err_m.inverse()) @ jac
+            # Levenberg-Marquardt damping λ = λ0 + |e|² (Sugihara 2011): robust far, fast near the goal.
+            lam = damping + float(err @ err)
+            step = jac.T @ np.linalg.solve(jac @ jac.T + lam * np.eye(6), err)
+            # At most 0.5 rad per joint per iteration keeps the linearisation honest far from the goal.
+            step *= min(1.0, 0.5 / max(np.max(np.abs(step)), 1e-300))
+            q = np.clip(pin.integrate(model, q, step), self.lower, self.upper)
+        return q, pos_err, rot_err, max_iter
+
+    def reachable(self, translation: ArrayLike, rotation: ArrayLike, **ik_options: object) -> np.ndarray:
+        """Whether each tool pose (translations (..., 3) m, rotations (..., 3, 3)) has an IK solution."""
+        t = np.asarray(translation, dtype=float)
+        r = np.asarray(rotation, dtype=float)
+        lead = np.broadcast_shapes(t.shape[:-1], r.shape[:-2])
+        t = np.broadcast_to(t, lead + (3,)).reshape(-1, 3)
+        r = np.broadcast_to(r, lead + (3, 3)).reshape(-1, 3, 3)
+        ok = np.array([self.inverse(ti, ri, **ik_options).success for ti, ri in zip(t, r, strict=True)])
+        return ok.reshape(lead)
+
+    def collisions(self, q: ArrayLike, hull: coal.ConvexBase, *, margin: float = 0.0) -> list[str]:
+        """Names of the arm links (collision objects) within ``margin`` m of ``hull`` at joints q (6,)."""
+        if self._geom is None:
+            raise ConfigError(
+                "arm.collision: model loaded without collision meshes; use ArmModel.ur3(collision=True)"
+            )
+        qv = np.asarray(q, dtype=float)
+        pin.updateGeometryPlacements(self._model, self._data, self._geom, self._geom_data, qv)
+        request = coal.CollisionRequest()
+        request.security_margin = margin
+        identity = coal.Transform3s()
+        hits = []
+        for obj, placement in zip(self._geom.geometryObjects, self._geom_data.oMg, strict=True):
+            result = coal.CollisionResult()
+            tf = coal.Transform3s(placement.rotation, placement.translation)
+            if coal.collide(obj.geometry, tf, hull, identity, request, result) > 0:
+                hits.append(obj.name)
+        return hits
+
+    def feasibility(
+        self,
+        translation: ArrayLike,
+        rotation: ArrayLike,
+        *,
+        hull: coal.ConvexBase | None = None,
+        margin: float = 0.0,
+        **ik_options: object,
+    ) -> Feasibility:
+        """IK for one tool pose, then (if ``hull`` is given) a collision check; infeasible with a reason."""
+        res = self.inverse(translation, rotation, **ik_options)
+        if not res.success:
+            return Feasibility(False, None, f"unreachable: {res.reason}")
+        if hull is not None:
+            hits = self.collisions(res.q, hull, margin=margin)
+            if hits:
+                return Feasibility(False, None, f"arm collides with the object hull: {', '.join(hits)}")
+        return Feasibility(True, res.q)

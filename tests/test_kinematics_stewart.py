@@ -1,0 +1,385 @@
+"""Stewart platform: geometry, IK (paper eqs. 5-8), FK, workspace, servo ticks, config, metrics."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from prospect_flow.errors import ConfigError, KinematicsError, UnreachablePoseError
+from prospect_flow.kinematics.metrics import (
+    pose_error_stats,
+    position_rmse,
+    quaternion_error,
+    rotation_error,
+)
+from prospect_flow.kinematics.rotations import euler_zyx_to_matrix, matrix_to_euler_zyx, rotvec_to_matrix
+from prospect_flow.kinematics.stewart import (
+    LegStatus,
+    PoseBox,
+    ServoCalibration,
+    StewartGeometry,
+    StewartUnreachableError,
+    forward_kinematics,
+    goal_ticks,
+    inverse_kinematics,
+    neutral_pose,
+    workspace,
+)
+
+DATA = Path(__file__).parent / "data"
+G = StewartGeometry.prospect()
+H0 = G.neutral_height
+
+
+def random_poses(n, *, seed=0, xy=0.015, z=0.02, angle=0.3):
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-1, 1, (n, 3)) * (xy, xy, z) + (0.0, 0.0, H0)
+    e = rng.uniform(-angle, angle, (n, 3))
+    return t, e
+
+
+def test_published_geometry_matches_design_facts():
+    np.testing.assert_allclose(G.base_anchors[0], [-0.0105, -0.06396, 0.0], atol=1e-15)
+    np.testing.assert_allclose(G.platform_anchors[0], [-0.0075, -0.06296, 0.003], atol=1e-15)
+    np.testing.assert_allclose(G.base_anchors[1], [0.0105, -0.06396, 0.0], atol=1e-15)
+    # legs 3-6 are legs 1-2 rotated by 120° and 240°
+    rz120 = euler_zyx_to_matrix([2 * math.pi / 3, 0, 0])
+    np.testing.assert_allclose(G.base_anchors[2:4], G.base_anchors[0:2] @ rz120.T, atol=1e-15)
+    np.testing.assert_allclose(G.platform_anchors[4:6], G.platform_anchors[2:4] @ rz120.T, atol=1e-15)
+    np.testing.assert_allclose(np.degrees(G.beta), [180, 0, 300, 120, 60, 240])
+    assert (G.horn_length, G.rod_length) == (0.040, 0.100)
+    assert G.servo_min == pytest.approx(math.radians(-50)) and G.servo_max == pytest.approx(math.radians(90))
+    assert H0 == pytest.approx(0.08728, abs=1e-5)
+
+
+def test_horns_are_horizontal_at_the_neutral_height():
+    ik = inverse_kinematics(*neutral_pose())
+    assert ik.reachable
+    np.testing.assert_allclose(ik.angles, 0.0, atol=1e-12)
+    # just above and below, horns tilt the same way on every leg
+    assert np.all(inverse_kinematics([0, 0, H0 + 0.002], np.eye(3)).angles > 0.0)
+    assert np.all(inverse_kinematics([0, 0, H0 - 0.002], np.eye(3)).angles < 0.0)
+
+
+@pytest.mark.parametrize("z", [0.075, 0.08, 0.095, 0.105])
+def test_level_pose_gives_six_equal_angles(z):
+    ik = inverse_kinematics([0.0, 0.0, z], np.eye(3))
+    assert ik.reachable
+    np.testing.assert_allclose(ik.angles, ik.angles[0], atol=1e-12)
+
+
+def test_from_parameters_reproduces_the_published_anchors():
+    g = StewartGeometry.from_parameters(
+        math.hypot(10.5, 63.96) * 1e-3,
+        math.hypot(7.5, 62.96) * 1e-3,
+        2 * math.atan2(10.5, 63.96),
+        2 * math.atan2(7.5, 62.96),
+        0.040,
+        0.100,
+        platform_anchor_z=0.003,
+    )
+    np.testing.assert_allclose(g.base_anchors, G.base_anchors, atol=1e-12)
+    np.testing.assert_allclose(g.platform_anchors, G.platform_anchors, atol=1e-12)
+    np.testing.assert_allclose(np.exp(1j * g.beta), np.exp(1j * G.beta), atol=1e-12)
+    assert g.neutral_height == pytest.approx(H0, abs=1e-12)
+
+
+def test_euler_convention_is_scipy_intrinsic_zyx():
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-math.pi, math.pi, (500, 3)) * (1, 0.49, 1)
+    expected = Rotation.from_euler("ZYX", e).as_matrix()
+    np.testing.assert_allclose(euler_zyx_to_matrix(e), expected, atol=1e-14)
+    np.testing.assert_allclose(matrix_to_euler_zyx(expected), e, atol=1e-10)
+    t, e = random_poses(200, seed=4)
+    a = inverse_kinematics(t, euler=e).angles
+    b = inverse_kinematics(t, Rotation.from_euler("ZYX", e).as_matrix()).angles
+    np.testing.assert_allclose(a, b, atol=1e-13)
+
+
+def test_ik_angles_satisfy_the_rod_length_equation():
+    t, e = random_poses(2000, seed=5)
+    r = euler_zyx_to_matrix(e)
+    ik = inverse_kinematics(t, r)
+    ok = ik.reachable
+    assert ok.sum() > 500
+    tips = G.horn_tips(ik.angles[ok])
+    anchors = t[ok, None, :] + G.platform_anchors @ np.swapaxes(r[ok], -1, -2)
+    np.testing.assert_allclose(np.linalg.norm(anchors - tips, axis=-1), G.rod_length, atol=1e-12)
+
+
+def test_ik_equals_the_paper_arcsine_form():
+    t, e = random_poses(3000, seed=6, xy=0.03, z=0.04, angle=0.6)
+    r = euler_zyx_to_matrix(e)
+    ik = inverse_kinematics(t, r)
+    lv = t[:, None, :] + G.platform_anchors @ np.swapaxes(r, -1, -2) - G.base_anchors
+    a = 2 * G.horn_length * lv[..., 2]
+    b = 2 * G.horn_length * (np.cos(G.beta) * lv[..., 0] + np.sin(G.beta) * lv[..., 1])
+    c = np.sum(lv**2, -1) - (G.rod_length**2 - G.horn_length**2)
+    ratio = c / np.sqrt(a**2 + b**2)
+    np.testing.assert_allclose(ik.ratio, ratio, rtol=1e-12)
+    solvable = np.abs(ratio) <= 1
+    assert 0 < solvable.mean() < 1  # the sample covers both cases
+    paper = np.arcsin(np.clip(ratio, -1, 1)) - np.arctan2(b, a)  # eq. 5
+    wrapped = np.angle(np.exp(1j * paper))
+    np.testing.assert_allclose(ik.angles[solvable], wrapped[solvable], atol=1e-12)
+    assert np.array_equal(ik.leg_status == LegStatus.NO_SOLUTION, ~solvable)
+
+
+def test_fk_inverts_ik_on_thousands_of_reachable_poses():
+    t, e = random_poses(6000, seed=1)
+    r = euler_zyx_to_matrix(e)
+    ik = inverse_kinematics(t, r)
+    ok = ik.reachable
+    assert ok.sum() > 2000
+    t_fk, r_fk = forward_kinematics(ik.angles[ok])
+    assert np.max(np.abs(t_fk - t[ok])) < 1e-9
+    assert np.max(np.abs(r_fk - r[ok])) < 1e-9
+
+
+def test_fk_single_pose_shapes_and_guess():
+    t = np.array([0.004, -0.003, H0 + 0.01])
+    r = euler_zyx_to_matrix([0.1, -0.2, 0.15])
+    angles = inverse_kinematics(t, r).raise_if_unreachable()
+    t_fk, r_fk = forward_kinematics(angles, guess=(t + 0.002, np.eye(3)))
+    assert t_fk.shape == (3,) and r_fk.shape == (3, 3)
+    np.testing.assert_allclose(t_fk, t, atol=1e-12)
+    np.testing.assert_allclose(r_fk, r, atol=1e-12)
+
+
+def test_fk_reports_non_convergence():
+    angles = inverse_kinematics([0.01, 0, H0 + 0.01], euler=[0, 0.3, 0]).angles
+    with pytest.raises(KinematicsError, match="did not converge"):
+        forward_kinematics(angles, max_iter=1)
+    with pytest.raises(KinematicsError):
+        forward_kinematics([0.0, np.nan, 0, 0, 0, 0])
+
+
+def test_ik_is_continuous_along_a_path():
+    s = np.linspace(-1.0, 1.0, 4001)
+    t = np.stack([0.006 * s, 0.005 * s**2, H0 + 0.01 * np.sin(3 * s)], axis=-1)
+    e = np.stack([0.15 * s, 0.2 * np.sin(2 * s), -0.2 * s], axis=-1)
+    ik = inverse_kinematics(t, euler=e)
+    assert np.all(ik.reachable)
+    # steps of 0.5 mm / 0.1 mrad move no servo more than ~1 mrad: no branch jump
+    assert np.max(np.abs(np.diff(ik.angles, axis=0))) < 1.5e-3
+
+
+def test_broadcasting_one_rotation_many_translations():
+    t, _ = random_poses(7, seed=2)
+    r = euler_zyx_to_matrix([0.0, 0.1, -0.1])
+    a = inverse_kinematics(t.reshape(7, 1, 3), r).angles
+    assert a.shape == (7, 1, 6)
+    np.testing.assert_allclose(a[3, 0], inverse_kinematics(t[3], r).angles)
+
+
+def test_unreachable_report_names_every_failing_leg():
+    ik = inverse_kinematics([[0.0, 0.0, 0.07], [0.0, 0.0, H0]], euler=[[0.0, 0.6, 0.0], [0.0, 0.0, 0.0]])
+    assert ik.reachable.tolist() == [False, True]
+    assert np.all(np.isfinite(ik.angles))
+    failing = np.flatnonzero(ik.leg_status[0])
+    assert len(failing) >= 2
+    with pytest.raises(StewartUnreachableError) as info:
+        ik.raise_if_unreachable()
+    assert isinstance(info.value, UnreachablePoseError)
+    assert len(info.value.failures) == len(failing)
+    for leg in failing:
+        assert f"leg {leg + 1}:" in str(info.value)
+    with pytest.raises(StewartUnreachableError):
+        goal_ticks(ik)
+
+
+def test_window_and_no_solution_reasons():
+    far = inverse_kinematics([0, 0, 0.2], np.eye(3))
+    assert np.all(far.leg_status == LegStatus.NO_SOLUTION)
+    assert np.all(np.abs(far.ratio) > 1) and np.all(np.isfinite(far.angles))
+    assert "|C|/sqrt(A²+B²)" in str(pytest.raises(StewartUnreachableError, far.raise_if_unreachable).value)
+    # horns almost vertical: reachable by the formula, above the 90° window only on a narrower window
+    narrow = StewartGeometry(
+        G.base_anchors, G.platform_anchors, G.beta, 0.04, 0.1, servo_max=math.radians(10)
+    )
+    high = inverse_kinematics([0, 0, H0 + 0.015], np.eye(3), narrow)
+    assert np.all(high.leg_status == LegStatus.ABOVE_WINDOW)
+    low = inverse_kinematics([0, 0, 0.06], np.eye(3))
+    assert np.all(low.leg_status == LegStatus.BELOW_WINDOW)
+    assert "below the servo window" in str(
+        pytest.raises(StewartUnreachableError, low.raise_if_unreachable).value
+    )
+
+
+finite = st.floats(-0.2, 0.2, allow_nan=False)
+angle = st.floats(-math.pi, math.pi, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(finite, finite, st.floats(-0.05, 0.25)), st.tuples(angle, angle, angle))
+def test_no_nan_ever_escapes_and_reachable_is_consistent(t, e):
+    ik = inverse_kinematics(np.array(t), euler=np.array(e))
+    assert np.all(np.isfinite(ik.angles)) and np.all(np.isfinite(ik.ratio) | np.isinf(ik.ratio))
+    solvable = np.abs(ik.ratio) <= 1
+    in_window = (ik.angles >= G.servo_min) & (ik.angles <= G.servo_max)
+    assert bool(ik.reachable) == bool(np.all(solvable & in_window))
+    if ik.reachable:
+        ticks = goal_ticks(ik)
+        assert ticks.dtype == np.int64
+        assert np.all((ticks >= G.servos.tick_min) & (ticks <= G.servos.tick_max))
+    else:
+        with pytest.raises(StewartUnreachableError) as info:
+            goal_ticks(ik)
+        assert len(info.value.failures) == np.count_nonzero(ik.leg_status)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=6, max_size=6))
+def test_servo_ticks_never_wrap_or_clamp(angles):
+    a = np.array(angles)
+    try:
+        ticks = G.servos.to_ticks(a)
+    except StewartUnreachableError as e:
+        ok = np.isfinite(a) & (a >= G.servo_min - 1e-3) & (a <= G.servo_max + 1e-3)
+        assert {f.leg - 1 for f in e.failures} >= set(np.flatnonzero(~ok).tolist())
+    else:
+        np.testing.assert_allclose(G.servos.to_angles(ticks), a, atol=math.pi / 4096)
+
+
+def test_non_finite_or_bad_rotation_input_raises():
+    with pytest.raises(KinematicsError):
+        inverse_kinematics([0, 0, np.nan], np.eye(3))
+    with pytest.raises(KinematicsError):
+        inverse_kinematics([0, 0, H0], np.eye(3) * 1.1)
+    with pytest.raises(KinematicsError):
+        inverse_kinematics([0, 0, H0], euler=[0, np.inf, 0])
+    with pytest.raises(KinematicsError):
+        inverse_kinematics([0, 0, H0])
+
+
+def test_servo_mapping_direction_zero_and_round_trip():
+    s = G.servos
+    assert s.direction.tolist() == [1, -1, 1, -1, 1, -1]
+    ticks = s.to_ticks(np.full(6, math.pi / 4))  # 45° = 512 ticks
+    assert ticks.tolist() == [2560, 1536, 2560, 1536, 2560, 1536]
+    np.testing.assert_allclose(s.to_angles(ticks), math.pi / 4)
+    assert s.to_ticks(np.radians([90, -50, 0, 0, 0, 0])).tolist()[:2] == [3072, 2048 + 569]
+    zeros = [1000, 1100, 1200, 1300, 1400, 1500]
+    custom = ServoCalibration.for_window(-0.5, 0.5, direction=[1] * 6, zero_ticks=zeros)
+    assert custom.to_ticks(np.zeros(6)).tolist() == zeros
+
+
+def test_out_of_window_goals_list_every_failing_leg():
+    a = np.radians([95.0, 0.0, -60.0, 0.0, 2 * 180.0 + 10.0, 0.0])  # 370° must not wrap to 10°
+    with pytest.raises(StewartUnreachableError) as info:
+        G.servos.to_ticks(a)
+    assert [f.leg for f in info.value.failures] == [1, 3, 5]
+    assert [f.status for f in info.value.failures] == [
+        LegStatus.ABOVE_WINDOW,
+        LegStatus.BELOW_WINDOW,
+        LegStatus.ABOVE_WINDOW,
+    ]
+    with pytest.raises(StewartUnreachableError, match="leg 2"):
+        G.servos.to_ticks([0, np.nan, 0, 0, 0, 0])
+    with pytest.raises(KinematicsError):
+        ServoCalibration([1] * 6, [2048] * 6, [0] * 6, [4096] * 6)
+
+
+def test_workspace_of_the_paper_validation_box():
+    box = PoseBox.paper_validation()
+    assert box.center[2] == H0 and box.half_width == (0.0, 0.0, 0.02, 0.0, 0.4, 0.4)
+    rep = workspace(n=20_000, seed=0)
+    assert rep.reachable_fraction + rep.no_solution_fraction + rep.window_fraction == pytest.approx(1.0)
+    assert 0.6 < rep.reachable_fraction < 0.85
+    assert workspace(n=20_000, seed=0) == rep
+    small = workspace(box=PoseBox((0, 0, H0, 0, 0, 0), (0.005, 0.005, 0.005, 0.05, 0.05, 0.05)), n=2000)
+    assert small.reachable_fraction == 1.0
+
+
+def test_geometry_from_toml_matches_published():
+    g = StewartGeometry.from_toml(DATA / "rig_stewart.toml")
+    np.testing.assert_allclose(g.base_anchors, G.base_anchors, atol=1e-10)
+    np.testing.assert_allclose(g.platform_anchors, G.platform_anchors, atol=1e-10)
+    assert g.neutral_height == pytest.approx(H0, abs=1e-9)
+    assert g.servos.tick_max.tolist() == G.servos.tick_max.tolist()
+    empty = StewartGeometry.from_mapping({"stewart": {}})
+    np.testing.assert_array_equal(empty.base_anchors, G.base_anchors)
+    param = StewartGeometry.from_mapping(
+        {
+            "stewart": {
+                "base_radius_m": 0.065,
+                "platform_radius_m": 0.06,
+                "theta_b_deg": 20,
+                "theta_p_deg": 12,
+                "rod_length_m": 0.11,
+                "servos": {"zero_ticks": 2000},
+            }
+        }
+    )
+    assert param.rod_length == 0.11 and param.servos.zero_ticks.tolist() == [2000] * 6
+    fixed = StewartGeometry.from_mapping({"stewart": {"neutral_height_m": 0.09}})
+    assert fixed.neutral_height == 0.09
+    assert inverse_kinematics([0, 0, param.neutral_height], np.eye(3), param).reachable
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"horn_length_m": "abc"}, "stewart.horn_length_m: expected a number, got 'abc'"),
+        ({"horn_length_m": True}, "stewart.horn_length_m: expected a number"),
+        ({"horn_lenght_m": 0.04}, "stewart.horn_lenght_m: unknown key"),
+        (
+            {"beta_deg": [0] * 5, "base_anchors_m": [[0, 0, 0]] * 6, "platform_anchors_m": [[0, 0, 0]] * 6},
+            "stewart.beta_deg: expected 6 numbers",
+        ),
+        (
+            {"base_anchors_m": [[0, 0]] * 6, "platform_anchors_m": [[0, 0, 0]] * 6, "beta_deg": [0] * 6},
+            "stewart.base_anchors_m: expected 6 rows of 3 numbers",
+        ),
+        ({"base_radius_m": 0.06}, "stewart.platform_radius_m: required"),
+        (
+            {
+                "base_radius_m": 0.06,
+                "platform_radius_m": 0.06,
+                "theta_b_deg": 1,
+                "theta_p_deg": 1,
+                "beta_deg": [0] * 6,
+            },
+            "not both",
+        ),
+        ({"servos": {"direction": [1, 2, 1, 1, 1, 1]}}, "stewart.servos.direction"),
+        ({"servos": {"tick_max": 5000}}, "stewart.servos.tick_max"),
+        ({"servos": {"offset": 1}}, "stewart.servos.offset: unknown key"),
+        ({"servos": 3}, "stewart.servos: expected a table"),
+        ({"rod_length_m": 0.01}, "impossible geometry"),
+    ],
+)
+def test_bad_config_names_the_key_path(table, message):
+    with pytest.raises(ConfigError) as info:
+        StewartGeometry.from_mapping({"stewart": table})
+    assert message in str(info.value)
+
+
+def test_bad_toml_files(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        StewartGeometry.from_toml(tmp_path / "missing.toml")
+    (tmp_path / "bad.toml").write_text("[stewart\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        StewartGeometry.from_toml(tmp_path / "bad.toml")
+    (tmp_path / "other.toml").write_text("[arm]\nx = 1\n")
+    with pytest.raises(ConfigError, match=r"\[stewart\]"):
+        StewartGeometry.from_toml(tmp_path / "other.toml")
+
+
+def test_pose_error_metrics():
+    a = np.zeros((4, 3))
+    b = np.array([[0.003, 0, 0], [0, 0.004, 0], [0, 0, 0], [0, 0, 0.001]])
+    assert position_rmse(a, b) == pytest.approx(math.sqrt((9 + 16 + 1) / 4) * 1e-3)
+    q = Rotation.from_euler("ZYX", [[0.3, 0.1, -0.2]]).as_quat()
+    assert quaternion_error(q, -q)[0] == pytest.approx(0.0, abs=1e-7)
+    r1 = np.eye(3)[None]
+    r2 = rotvec_to_matrix([[0.0, 0.0, 0.2]])
+    assert rotation_error(r1, r2)[0] == pytest.approx(0.1)  # arccos(|q1·q2|) is half the angle
+    stats = pose_error_stats(b, np.repeat(r2, 4, 0), a, np.repeat(r1, 4, 0))
+    assert stats.n == 4 and stats.rotation_mean == pytest.approx(0.1) and stats.rotation_std < 1e-9
+    assert stats.position_mean == pytest.approx(2e-3)
+    assert stats.position_rmse == pytest.approx(position_rmse(a, b))
