@@ -51,8 +51,11 @@ def cmd_record(args) -> int:
     config = RecordConfig(args.out, patterns=tuple(args.topics or ["prospect/**"]), excludes=tuple(args.exclude),
                           fsync=args.fsync)
     stop = stop_on_signals()
-    print(f"recording {', '.join(config.patterns)} to {args.out} (Ctrl-C to stop)", file=sys.stderr)
-    health = run_recorder(config, zenoh=_zenoh_config(args), stop=stop)
+
+    def ready() -> None:
+        print(f"recording {', '.join(config.patterns)} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+
+    health = run_recorder(config, zenoh=_zenoh_config(args), stop=stop, on_ready=ready)
     print(f"wrote {health.processed} messages on {len(health.topic_counts)} topics to {args.out}; "
           f"{health.dropped} dropped", file=sys.stderr)
     return 0

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from google.protobuf.message import Message
 
@@ -16,9 +15,10 @@ from prospect_flow.messages import codec
 _ATTACHMENT = struct.Struct("<qQ")
 
 
-@dataclass(frozen=True, slots=True)
-class Envelope:
-    """One encoded message: what the bus carries, the recorder writes and replay re-feeds."""
+class Envelope(NamedTuple):
+    """One encoded message: what the bus carries, the recorder writes and replay re-feeds.
+
+    Immutable; a NamedTuple rather than a frozen dataclass because the recorder builds 100k a second."""
 
     topic: str
     schema: str

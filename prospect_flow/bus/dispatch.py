@@ -31,6 +31,7 @@ class Dispatcher:
         self._idle_s = idle_s
         self._idle_hooks: list[Callable[[], None]] = [on_idle] if on_idle is not None else []
         self._stop = False
+        self._sleeping = False
         self._errors_reported: set[str] = set()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
@@ -46,7 +47,8 @@ class Dispatcher:
             self.dropped += 1
             return False
         self._queue.append((handler, item))
-        self._wake.set()
+        if self._sleeping:  # Event.set costs more than the append: only wake a waiting worker
+            self._wake.set()
         return True
 
     def submit_control(self, fn: Callable[[], None]) -> None:
@@ -63,24 +65,31 @@ class Dispatcher:
         while True:
             while queue:
                 handler, item = queue.popleft()
-                try:
-                    handler(item)
-                except Exception as e:  # a faulty handler must not kill the worker: counted, reported once
-                    self.handler_errors += 1
-                    kind = f"{getattr(handler, '__qualname__', handler)}: {type(e).__name__}"
-                    if kind not in self._errors_reported:
-                        self._errors_reported.add(kind)
-                        print(f"prospect: handler error in {kind}: {e}", file=sys.stderr)
-                else:
-                    if handler is not _call:
-                        self.processed += 1
+                if self._guarded(handler, item) and handler is not _call:
+                    self.processed += 1
             if self._stop:
                 return
-            self._wake.wait(self._idle_s)
-            self._wake.clear()
+            self._sleeping = True
             if not queue:
+                self._wake.wait(self._idle_s)
+            self._sleeping = False
+            self._wake.clear()
+            if not queue and not self._stop:
                 for hook in self._idle_hooks:
-                    hook()
+                    self._guarded(_call, hook)
+
+    def _guarded(self, handler: Callable[[Any], None], item: Any) -> bool:
+        try:
+            handler(item)
+            return True
+        except Exception as e:  # a faulty handler must not kill the worker: counted, reported once
+            self.handler_errors += 1
+            where = item if handler is _call else handler
+            kind = f"{getattr(where, '__qualname__', where)}: {type(e).__name__}"
+            if kind not in self._errors_reported:
+                self._errors_reported.add(kind)
+                print(f"prospect: handler error in {kind}: {e}", file=sys.stderr)
+            return False
 
     def drain(self, timeout_s: float = 10.0) -> bool:
         """Block until everything queued so far has run."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,6 +27,7 @@ DEFAULT_PORT = 7447
 PORT_ENV = "PROSPECT_ZENOH_PORT"
 MODES = ("peer", "client", "router")
 
+_STAMP_SEQ = struct.Struct("<qQ")  # the attachment written by Envelope.attachment()
 _open_sessions = 0
 _open_lock = threading.Lock()
 
@@ -149,18 +151,28 @@ class ZenohBus:
 
     # subscribing -----------------------------------------------------------------------------
     def subscribe(self, pattern: str, handler: Handler):
-        submit = self.dispatcher.submit
-        parse = Envelope.parse_attachment
-        from_encoding = codec.schema_from_encoding
+        # The hot path of the recorder: every line here runs per sample on Zenoh's thread.
+        d = self.dispatcher
+        queue, wake, capacity = d._queue, d._wake, d.capacity
+        unpack = _STAMP_SEQ.unpack
+        schemas: dict[str, str] = {}
 
         def on_sample(sample) -> None:
-            att = sample.attachment
+            d.received += 1
+            if len(queue) >= capacity:
+                d.dropped += 1
+                return
             try:
-                stamp, seq = parse(att.to_bytes() if att is not None else None)
-            except Exception:
+                stamp, seq = unpack(sample.attachment.to_bytes())
+            except (AttributeError, struct.error):
                 stamp, seq = 0, 0  # a foreign publisher: the handler sees stamp 0
-            schema = from_encoding(str(sample.encoding)) or ""
-            submit(handler, Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq))
+            encoding = str(sample.encoding)
+            schema = schemas.get(encoding)
+            if schema is None:
+                schema = schemas[encoding] = codec.schema_from_encoding(encoding) or ""
+            queue.append((handler, Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq)))
+            if d._sleeping:
+                wake.set()
 
         return self._declared(self.session.declare_subscriber(pattern, on_sample))
 

@@ -53,7 +53,7 @@ class Recorder:
     def _on_envelope(self, env: Envelope) -> None:
         if self.writer.closed:
             return
-        if any(topics.intersects(p, env.topic) for p in self.config.excludes):
+        if self.config.excludes and any(topics.intersects(p, env.topic) for p in self.config.excludes):
             return
         self.received += 1
         if not env.schema:
@@ -64,7 +64,7 @@ class Recorder:
         now = time.time_ns()
         self._last_log = now if now > self._last_log else self._last_log
         self.writer.write(env, self._last_log)
-        if time.monotonic() >= self._next_health:
+        if not self.received & 1023 and time.monotonic() >= self._next_health:
             self._publish_health()
 
     def health(self) -> pb.Health:

@@ -9,12 +9,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
 from google.protobuf.message import Message
 
 from prospect_flow.bus.base import Envelope
 from prospect_flow.errors import MessageError, RecordingError
 from prospect_flow.messages import codec
+from prospect_flow.recording.chunks import ChunkedWriter
 
 PROFILE = "prospect"
 LIBRARY = "prospect_flow"
@@ -36,7 +36,6 @@ class McapWriter:
         chunk_size: int = 4 * 1024 * 1024,
         flush_interval_s: float | None = 0.25,
         fsync: bool = False,
-        compression: CompressionType = CompressionType.ZSTD,
         metadata: dict[str, dict[str, str]] | None = None,
     ) -> None:
         self.path = Path(path)
@@ -46,8 +45,7 @@ class McapWriter:
             self._file = open(self.path, "wb")
         except OSError as e:
             raise RecordingError(f"cannot write {self.path}: {e.strerror}") from e
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
-        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._writer = ChunkedWriter(self._file, chunk_size=chunk_size, profile=PROFILE, library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._flush_interval_ns = None if flush_interval_s is None else int(flush_interval_s * 1e9)
@@ -92,13 +90,7 @@ class McapWriter:
     def write(self, env: Envelope, log_time_ns: int) -> None:
         """Append one envelope; `publish_time` is the sample's own stamp, `log_time` when it was logged."""
         channel = self._channel(env.topic, env.schema)
-        self._writer.add_message(
-            channel_id=channel,
-            log_time=log_time_ns,
-            data=env.payload,
-            publish_time=env.stamp_ns,
-            sequence=env.sequence & 0xFFFFFFFF,
-        )
+        self._writer.add_message(channel, log_time_ns, env.payload, env.stamp_ns, env.sequence & 0xFFFFFFFF)
         self.counts[env.topic] += 1
         if self._flush_interval_ns is None:
             return
@@ -119,7 +111,8 @@ class McapWriter:
             self.flush()
 
     def flush(self) -> None:
-        self._writer.flush()
+        self._writer.finish_chunk()
+        self._file.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
         self._chunk_opened_ns = None
