@@ -7,6 +7,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Schema
@@ -16,7 +17,8 @@ from prospect_flow.bus.base import Envelope
 from prospect_flow.errors import MessageError, RecordingError
 from prospect_flow.messages import pb
 
-_READ_ERRORS = (McapError, struct.error, ValueError, EOFError, OSError)
+# what a truncated, bit-flipped or spliced file makes the mcap reader raise
+_READ_ERRORS = (McapError, struct.error, ValueError, EOFError, OSError, KeyError, IndexError, zstandard.ZstdError)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,303 @@
+"""Raw depth-camera cloud → the object's points (paper §V-A), with Open3D.
+
+Crop to bounds → remove the table plane (RANSAC, `segment_plane`, then a least-squares refit)
+→ remove noise (statistical outliers) → keep the largest DBSCAN cluster (`cluster_dbscan`).
+Every step reports what it removed; a step that leaves nothing raises PlanningError naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow.errors import ConfigError, PlanningError
+
+__all__ = [
+    "PreprocessConfig",
+    "PreprocessResult",
+    "PreprocessStep",
+    "StepReport",
+    "config_from_mapping",
+    "preprocess",
+    "refine_plane",
+]
+
+
+def config_from_mapping(cls: type, mapping: Mapping[str, object], *, section: str):
+    """Build the frozen config dataclass `cls` from a mapping (shared by the planning configs).
+
+    Unknown keys and wrongly typed values raise ConfigError naming "section.key". Accepted:
+    bool, int, float (ints too), str, enums (by value), fixed-length tuples (from lists), `| None`.
+    """
+    if not isinstance(mapping, Mapping):
+        raise ConfigError(f"{section}: expected a table of options, got {type(mapping).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(mapping) - names)
+    if unknown:
+        raise ConfigError(f"{section}.{unknown[0]}: unknown option (known: {', '.join(sorted(names))})")
+    values = {key: _coerce(value, hints[key], f"{section}.{key}") for key, value in mapping.items()}
+    try:
+        return cls(**values)
+    except ConfigError as e:
+        raise ConfigError(f"{section}.{e}") from e
+
+
+def _coerce(value: object, hint: object, path: str) -> object:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, path)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if len(errors) == 1 else f"{path}: expected {hint}, got {value!r}")
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{path}: expected a list of {len(args)} numbers, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        if len(value) != len(args):
+            raise ConfigError(f"{path}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{path}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        if isinstance(value, hint):
+            return value
+        try:
+            return hint(value)
+        except ValueError:
+            allowed = ", ".join(repr(m.value) for m in hint)
+            raise ConfigError(f"{path}: expected one of {allowed}, got {value!r}") from None
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise ConfigError(f"{path}: expected a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: unsupported option type {hint}")
+
+
+def _require(ok: bool, key: str, message: str) -> None:
+    """Raise a ConfigError whose text starts with the key (from_mapping prefixes the section)."""
+    if not ok:
+        raise ConfigError(f"{key}: {message}")
+
+
+@dataclass(frozen=True, slots=True)
+class PreprocessConfig:
+    """Parameters of each preprocessing step (metres). Config section: "preprocess"."""
+
+    crop_min_m: tuple[float, float, float] | None = None  # None: no crop
+    crop_max_m: tuple[float, float, float] | None = None
+    remove_plane: bool = True
+    plane_distance_m: float = 0.005  # RANSAC inlier distance to the table plane
+    plane_ransac_n: int = 3
+    plane_iterations: int = 500
+    outlier_neighbors: int = 20
+    outlier_std_ratio: float = 2.0
+    cluster_eps_m: float = 0.01
+    cluster_min_points: int = 10
+    # DBSCAN runs on centroids of voxels this size and labels go back to their points (None:
+    # every point, ~10 s per 200k points); cluster_min_points then counts centroids
+    cluster_voxel_m: float | None = 0.004
+    seed: int = 0  # Open3D RANSAC seed (the least-squares refit makes the plane reproducible)
+
+    def __post_init__(self) -> None:
+        for key in ("crop_min_m", "crop_max_m"):
+            bound = getattr(self, key)
+            _require(bound is None or len(bound) == 3, key, "expected [x, y, z] in metres")
+        if self.crop_min_m is not None and self.crop_max_m is not None:
+            _require(
+                all(lo <= hi for lo, hi in zip(self.crop_min_m, self.crop_max_m, strict=True)),
+                "crop_max_m",
+                f"{self.crop_max_m} is below crop_min_m {self.crop_min_m} on some axis",
+            )
+        _require(self.plane_distance_m > 0, "plane_distance_m", "must be > 0 m")
+        _require(self.plane_ransac_n >= 3, "plane_ransac_n", "a plane needs at least 3 points")
+        _require(self.plane_iterations >= 1, "plane_iterations", "must be ≥ 1")
+        _require(self.outlier_neighbors >= 1, "outlier_neighbors", "must be ≥ 1")
+        _require(self.outlier_std_ratio > 0, "outlier_std_ratio", "must be > 0")
+        _require(self.cluster_eps_m > 0, "cluster_eps_m", "must be > 0 m")
+        _require(self.cluster_min_points >= 1, "cluster_min_points", "must be ≥ 1")
+        _require(self.cluster_voxel_m is None or self.cluster_voxel_m > 0, "cluster_voxel_m", "must be > 0 m")
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "preprocess") -> PreprocessConfig:
+        """From a config table; unknown or mistyped keys raise ConfigError("preprocess.<key>: …")."""
+        return config_from_mapping(cls, mapping, section=section)
+
+
+class PreprocessStep(enum.Enum):
+    CROP = "crop"
+    PLANE = "plane"
+    OUTLIERS = "outliers"
+    CLUSTER = "cluster"
+
+
+@dataclass(frozen=True, slots=True)
+class StepReport:
+    step: PreprocessStep
+    removed: int
+    remaining: int
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class PreprocessResult:
+    """The object's points, their indices in the raw cloud and what each step removed."""
+
+    points: np.ndarray  # (M, 3) float64 m
+    indices: np.ndarray  # (M,) int64 into the raw cloud
+    steps: tuple[StepReport, ...]
+    plane_model: np.ndarray | None  # (a, b, c, d) of a·x + b·y + c·z + d = 0, or None
+
+    def removed(self, step: PreprocessStep) -> int:
+        return next((r.removed for r in self.steps if r.step is step), 0)
+
+
+def preprocess(raw: np.ndarray, *, config: PreprocessConfig | None = None) -> PreprocessResult:
+    """Crop, remove the table plane, remove noise and keep the largest cluster of `raw` (N, 3) m."""
+    import open3d as o3d
+
+    cfg = config if config is not None else PreprocessConfig()
+    pts = np.asarray(raw, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"raw cloud must be (N, 3) metres, got shape {pts.shape}")
+    keep = np.flatnonzero(np.all(np.isfinite(pts), axis=1))  # depth cameras mark holes with NaN
+    steps: list[StepReport] = []
+
+    def record(step: PreprocessStep, kept: np.ndarray, detail: str, hint: str) -> np.ndarray:
+        steps.append(StepReport(step, int(keep.size - kept.size), int(kept.size), detail))
+        if kept.size == 0:
+            raise PlanningError(f"preprocessing step '{step.value}' left no points ({detail}): {hint}")
+        return kept
+
+    lo = np.array(cfg.crop_min_m if cfg.crop_min_m is not None else [-np.inf] * 3)
+    hi = np.array(cfg.crop_max_m if cfg.crop_max_m is not None else [np.inf] * 3)
+    inside = np.all((pts[keep] >= lo) & (pts[keep] <= hi), axis=1)
+    detail = f"bounds {lo.tolist()}..{hi.tolist()} m" + (
+        f", {pts.shape[0] - keep.size} non-finite" if keep.size < pts.shape[0] else ""
+    )
+    keep = record(PreprocessStep.CROP, keep[inside], detail, "widen preprocess.crop_min_m/crop_max_m")
+
+    plane_model = None
+    if cfg.remove_plane:
+        if keep.size < cfg.plane_ransac_n:
+            raise PlanningError(
+                f"preprocessing step 'plane' needs ≥ {cfg.plane_ransac_n} points, crop left {keep.size}"
+            )
+        o3d.utility.random.seed(cfg.seed)
+        model, inliers = _cloud(o3d, pts[keep]).segment_plane(
+            distance_threshold=cfg.plane_distance_m,
+            ransac_n=cfg.plane_ransac_n,
+            num_iterations=cfg.plane_iterations,
+        )
+        plane_model, on_plane = refine_plane(
+            pts[keep], np.asarray(model, dtype=np.float64), cfg.plane_distance_m
+        )
+        keep = record(
+            PreprocessStep.PLANE,
+            keep[~on_plane],
+            f"plane {(np.round(plane_model, 4) + 0.0).tolist()}, inliers within {cfg.plane_distance_m} m "
+            f"(RANSAC {len(inliers)}, refit {int(on_plane.sum())})",
+            "the scene is only the plane: check the crop bounds or lower preprocess.plane_distance_m",
+        )
+
+    _, kept = _cloud(o3d, pts[keep]).remove_statistical_outlier(
+        nb_neighbors=cfg.outlier_neighbors, std_ratio=cfg.outlier_std_ratio
+    )
+    keep = record(
+        PreprocessStep.OUTLIERS,
+        keep[np.sort(np.asarray(kept, dtype=np.int64))],
+        f"{cfg.outlier_neighbors} neighbours, {cfg.outlier_std_ratio} σ",
+        "raise preprocess.outlier_std_ratio",
+    )
+
+    labels = _dbscan(o3d, pts[keep], cfg)
+    clustered = labels >= 0
+    if not clustered.any():
+        raise PlanningError(
+            f"preprocessing step 'cluster' found no cluster in {keep.size} points "
+            f"(eps {cfg.cluster_eps_m} m, min {cfg.cluster_min_points}): raise preprocess.cluster_eps_m"
+        )
+    sizes = np.bincount(labels[clustered])
+    largest = int(np.argmax(sizes))
+    keep = record(
+        PreprocessStep.CLUSTER,
+        keep[labels == largest],
+        f"kept cluster {largest} of {sizes.size} ({int(sizes[largest])} points)",
+        "raise preprocess.cluster_eps_m",
+    )
+    return PreprocessResult(
+        points=pts[keep], indices=keep.astype(np.int64), steps=tuple(steps), plane_model=plane_model
+    )
+
+
+def refine_plane(
+    points: np.ndarray, model: np.ndarray, distance_m: float, *, max_iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares refit of a RANSAC plane until its inlier set is stable: (a, b, c, d), mask.
+
+    Open3D's multithreaded RANSAC may return a different near-equivalent hypothesis from run to
+    run even with a fixed seed; the refit converges to the same plane, so replays are exact.
+    The normal is unit with its largest component positive.
+    """
+    normal = model[:3] / np.linalg.norm(model[:3])
+    offset = model[3] / np.linalg.norm(model[:3])
+    inliers = np.abs(points @ normal + offset) <= distance_m
+    for _ in range(max_iterations):
+        if inliers.sum() < 3:
+            break
+        centre = points[inliers].mean(axis=0)
+        spread = points[inliers] - centre
+        normal = np.linalg.eigh(spread.T @ spread)[1][:, 0]  # smallest-variance direction
+        normal = normal if normal[np.argmax(np.abs(normal))] > 0 else -normal
+        offset = -float(normal @ centre)
+        again = np.abs(points @ normal + offset) <= distance_m
+        if np.array_equal(again, inliers):
+            break
+        inliers = again
+    return np.append(normal, offset), inliers
+
+
+def _cloud(o3d: types.ModuleType, points: np.ndarray):
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+
+
+def _dbscan(o3d: types.ModuleType, points: np.ndarray, cfg: PreprocessConfig) -> np.ndarray:
+    """DBSCAN labels per point (−1 = noise), on voxel centroids when cluster_voxel_m is set."""
+    if cfg.cluster_voxel_m is None:
+        return np.asarray(_cloud(o3d, points).cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
+    ijk = np.floor((points - points.min(axis=0)) / cfg.cluster_voxel_m).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, voxel, population = np.unique(key, return_inverse=True, return_counts=True)
+    centroids = (
+        np.column_stack([np.bincount(voxel, weights=points[:, k]) for k in range(3)]) / population[:, None]
+    )
+    labels = np.asarray(_cloud(o3d, centroids).cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
+    return labels[voxel]

@@ -1,0 +1,324 @@
+"""Viewpoint planning (paper Algorithm 1) and its two ablations.
+
+For every point of the voxel-downsampled object cloud: normal n (outward), probe tip at the
+scan distance along n, arm point = tip + arm offset, Stewart pose (T = tip − arm point,
+z ∥ n), arm frame z ∥ up, arm frames moved by the camera → arm-base transform. Viewpoints
+whose Stewart pose is unreachable are dropped with a reason; coverage is the fraction of
+cloud points inside at least one planned footprint.
+
+Frames. The cloud, `up` and the arm offset are in the cloud (camera) frame. The Stewart pose
+handed to `reachable` and stored in the plan follows the kinematics convention: the Stewart
+base frame is the arm frame turned by π about x (its z runs from the base toward the platform,
+i.e. toward the object) and T is the platform origin in it. With that convention the neutral
+pose (R = I) looks straight down −up, and the paper's R_stew (z ∥ n in the arm frame) is
+F·R_stew·F with F = diag(1, −1, −1). Algorithm 1 keeps T_stew = −arm offset for every
+viewpoint, so the platform translation is always its home translation.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow.errors import ConfigError, PlanningError
+from prospect_flow.planning.preprocess import (
+    PreprocessConfig,
+    PreprocessResult,
+    config_from_mapping,
+    preprocess,
+)
+from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator, footprint_area
+
+__all__ = [
+    "DropReason",
+    "DroppedViewpoint",
+    "PlanConfig",
+    "PlanMode",
+    "ReachabilityFn",
+    "ViewpointPlan",
+    "plan_from_raw",
+    "plan_viewpoints",
+    "stewart_reachable",
+]
+
+ReachabilityFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+_FLIP = np.diag([1.0, -1.0, -1.0])  # arm frame → Stewart base frame (π about x)
+# a normal within this angle of the tangent to the centroid direction is oriented by `up`
+_AMBIGUOUS_SIN = math.sin(math.radians(10.0))
+
+
+class PlanMode(enum.Enum):
+    """PROSPECT normal matching, or the paper's two ablations."""
+
+    NORMAL = "normal"
+    THREE_AXIS = "three-axis"  # all normals = up: a 3-axis gantry
+    NO_ROTATION = "no-rotation"  # R_stew = identity: poor alignment
+
+
+class DropReason(enum.Enum):
+    UNREACHABLE = "stewart-unreachable"
+
+
+@dataclass(frozen=True, slots=True)
+class PlanConfig:
+    """Algorithm 1 parameters (metres). Config section: "plan"."""
+
+    voxel_size_m: float = 0.01  # paper: 1 cm (5 cm for the sparse scans)
+    scan_distance_m: float = 0.03  # paper: 3 cm
+    arm_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.05)  # paper: [0, 0, 5 cm]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    normal_radius_m: float | None = None  # normal estimation radius; None: 3 voxels
+    normal_max_nn: int = 30
+    epsilon_m: float = DEFAULT_EPSILON_M  # footprint cone length = scan distance + ε
+    na: float = DEFAULT_NA
+    mode: PlanMode = PlanMode.NORMAL
+    # platform origin in the Stewart base frame at the neutral pose (horns horizontal, z ≈ 87.28 mm)
+    stewart_home_m: tuple[float, float, float] = (0.0, 0.0, 0.08728)
+
+    def __post_init__(self) -> None:
+        for key in ("voxel_size_m", "scan_distance_m"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"{key}: must be > 0 m, got {getattr(self, key)}")
+        if self.normal_radius_m is not None and not self.normal_radius_m > 0:
+            raise ConfigError(f"normal_radius_m: must be > 0 m, got {self.normal_radius_m}")
+        if self.normal_max_nn < 3:
+            raise ConfigError(f"normal_max_nn: a plane fit needs ≥ 3 neighbours, got {self.normal_max_nn}")
+        if not self.epsilon_m >= 0:
+            raise ConfigError(f"epsilon_m: must be ≥ 0 m, got {self.epsilon_m}")
+        if not 0 < self.na < 1:
+            raise ConfigError(f"na: must be in (0, 1), got {self.na}")
+        if len(self.up) != 3 or not np.linalg.norm(self.up) > 0:
+            raise ConfigError(f"up: expected a non-zero [x, y, z], got {self.up}")
+        if len(self.arm_offset_m) != 3 or len(self.stewart_home_m) != 3:
+            raise ConfigError("arm_offset_m/stewart_home_m: expected [x, y, z] in metres")
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "plan") -> PlanConfig:
+        """From a config table; unknown or mistyped keys raise ConfigError("plan.<key>: …")."""
+        return config_from_mapping(cls, mapping, section=section)
+
+    @property
+    def cone_depth_m(self) -> float:
+        return self.scan_distance_m + self.epsilon_m
+
+
+@dataclass(frozen=True, slots=True)
+class DroppedViewpoint:
+    index: int  # into ViewpointPlan.downsampled
+    reason: DropReason
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class ViewpointPlan:
+    """Planned viewpoints (V rows, one per kept downsampled point) and what was dropped."""
+
+    mode: PlanMode
+    downsampled: np.ndarray  # (M, 3) cloud frame
+    downsampled_normals: np.ndarray  # (M, 3) outward unit normals (estimated, in every mode)
+    indices: np.ndarray  # (V,) int64 into downsampled
+    normals: np.ndarray  # (V, 3) normals used (= up in three-axis mode)
+    tips: np.ndarray  # (V, 3) probe tip (viewpoint), cloud frame
+    probe_axes: np.ndarray  # (V, 3) unit direction the probe looks along, cloud frame
+    arm_positions_m: np.ndarray  # (V, 3) arm point, arm-base frame
+    arm_rotations: np.ndarray  # (V, 3, 3) arm frame, arm-base frame (z ∥ up)
+    stewart_offsets_m: np.ndarray  # (V, 3) paper's T_stew = viewpoint − arm point, cloud frame
+    stewart_translations_m: np.ndarray  # (V, 3) kinematics convention (module docstring)
+    stewart_rotations: np.ndarray  # (V, 3, 3) kinematics convention
+    dropped: tuple[DroppedViewpoint, ...]
+    cone_depth_m: float
+    footprint_area_m2: float
+    covered: np.ndarray  # (N,) bool over the planning cloud
+    coverage: float  # fraction of the cloud inside at least one footprint
+
+    def __len__(self) -> int:
+        return int(self.indices.size)
+
+
+def stewart_reachable(translations: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """Reachability mask (V,) from the Stewart inverse kinematics (imported on use)."""
+    return np.asarray(_stewart_ik(translations, rotations).reachable, dtype=bool)
+
+
+def _stewart_ik(translations: np.ndarray, rotations: np.ndarray):
+    try:
+        from prospect_flow.kinematics.stewart import inverse_kinematics
+    except ImportError as e:
+        raise PlanningError(
+            "Stewart kinematics (prospect_flow.kinematics.stewart) is not available: "
+            "pass reachable=... to plan_viewpoints"
+        ) from e
+    return inverse_kinematics(translations, rotations)
+
+
+def _leg_reasons(result: object) -> dict[int, str]:
+    """Failing legs per viewpoint ("leg 2: …; leg 5: …") when the IK result lists them (`failures()`)."""
+    failures = getattr(result, "failures", None)
+    reasons: dict[int, list[str]] = {}
+    for failure in failures() if callable(failures) else ():
+        text = failure.describe().removeprefix(f"pose {failure.pose} ")
+        reasons.setdefault(int(failure.pose[0]), []).append(text)
+    return {k: "; ".join(v) for k, v in reasons.items()}
+
+
+def plan_viewpoints(
+    cloud: np.ndarray,
+    *,
+    config: PlanConfig | None = None,
+    camera_to_base: np.ndarray | None = None,
+    reachable: ReachabilityFn | None = None,
+) -> ViewpointPlan:
+    """Algorithm 1 over a clean object cloud (N, 3) m in the camera frame.
+
+    `camera_to_base` (4, 4) maps camera-frame points to the arm base (default identity);
+    `reachable(translations (V, 3), rotations (V, 3, 3)) -> (V,) bool` judges Stewart poses
+    (default: the Stewart inverse kinematics).
+    """
+    import open3d as o3d
+
+    cfg = config if config is not None else PlanConfig()
+    pts = np.asarray(cloud, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"cloud must be (N, 3) metres, got shape {pts.shape}")
+    if pts.shape[0] == 0 or not np.all(np.isfinite(pts)):
+        raise PlanningError(f"planning needs a non-empty finite cloud, got {pts.shape[0]} points")
+    rot_cb, trans_cb = _split_transform(camera_to_base)
+    up = np.asarray(cfg.up, dtype=np.float64)
+    up /= np.linalg.norm(up)
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(cfg.voxel_size_m)
+    radius = cfg.normal_radius_m if cfg.normal_radius_m is not None else 3.0 * cfg.voxel_size_m
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=cfg.normal_max_nn))
+    down = np.asarray(pcd.points).copy()
+    est_normals = _orient_outward(down, np.asarray(pcd.normals).copy(), up)
+
+    if cfg.mode is PlanMode.THREE_AXIS:
+        normals = np.broadcast_to(up, down.shape).copy()
+    else:
+        normals = est_normals
+    tips = down + cfg.scan_distance_m * normals
+    arm_points = tips + np.asarray(cfg.arm_offset_m)
+    rot_arm = _arm_frame(up)  # cloud frame, same for every viewpoint
+    if cfg.mode is PlanMode.NORMAL:
+        look = -normals
+        stewart_rot = _rotation_z_to(look @ rot_arm @ _FLIP)  # look direction in the Stewart base frame
+    else:
+        look = np.broadcast_to(-up, down.shape).copy()
+        stewart_rot = np.broadcast_to(np.eye(3), (down.shape[0], 3, 3)).copy()
+    stewart_t = np.broadcast_to(np.asarray(cfg.stewart_home_m, dtype=np.float64), down.shape).copy()
+
+    if reachable is None:
+        result = _stewart_ik(stewart_t, stewart_rot)
+        ok, legs = np.asarray(result.reachable), _leg_reasons(result)
+    else:
+        ok, legs = np.asarray(reachable(stewart_t, stewart_rot)), {}
+    if ok.shape != (down.shape[0],) or ok.dtype != bool:
+        raise PlanningError(
+            f"reachable() must return a ({down.shape[0]},) bool mask, got {ok.dtype} {ok.shape}"
+        )
+    tilt = np.arccos(np.clip(stewart_rot[:, 2, 2], -1.0, 1.0))
+    dropped = tuple(
+        DroppedViewpoint(
+            int(i),
+            DropReason.UNREACHABLE,
+            f"Stewart pose unreachable (tilt {tilt[i]:.3f} rad)" + (f": {legs[i]}" if i in legs else ""),
+        )
+        for i in np.flatnonzero(~ok)
+    )
+    kept = np.flatnonzero(ok).astype(np.int64)
+    if kept.size == 0:
+        raise PlanningError(
+            f"all {down.shape[0]} viewpoints were dropped as unreachable: check the Stewart "
+            "geometry/home pose, or the cloud's up direction (plan.up)"
+        )
+
+    depth = cfg.cone_depth_m
+    hits = ConeAssociator(pts, na=cfg.na).query_many(tips[kept], look[kept], depth)
+    covered = np.zeros(pts.shape[0], dtype=bool)
+    if hits:
+        covered[np.concatenate(hits)] = True
+    return ViewpointPlan(
+        mode=cfg.mode,
+        downsampled=down,
+        downsampled_normals=est_normals,
+        indices=kept,
+        normals=normals[kept],
+        tips=tips[kept],
+        probe_axes=look[kept],
+        arm_positions_m=arm_points[kept] @ rot_cb.T + trans_cb,
+        arm_rotations=np.broadcast_to(rot_cb @ rot_arm, (kept.size, 3, 3)).copy(),
+        stewart_offsets_m=(tips - arm_points)[kept],
+        stewart_translations_m=stewart_t[kept],
+        stewart_rotations=stewart_rot[kept],
+        dropped=dropped,
+        cone_depth_m=depth,
+        footprint_area_m2=float(footprint_area(cfg.scan_distance_m, na=cfg.na)),
+        covered=covered,
+        coverage=float(covered.mean()),
+    )
+
+
+def plan_from_raw(
+    raw: np.ndarray,
+    *,
+    preprocess_config: PreprocessConfig | None = None,
+    config: PlanConfig | None = None,
+    camera_to_base: np.ndarray | None = None,
+    reachable: ReachabilityFn | None = None,
+) -> tuple[PreprocessResult, ViewpointPlan]:
+    """Preprocess a raw camera cloud, then plan viewpoints over the object that remains."""
+    clean = preprocess(raw, config=preprocess_config)
+    plan = plan_viewpoints(clean.points, config=config, camera_to_base=camera_to_base, reachable=reachable)
+    return clean, plan
+
+
+def _orient_outward(points: np.ndarray, normals: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Unit normals flipped away from the cloud centroid; where that is ambiguous, toward `up`."""
+    n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), np.finfo(float).tiny)
+    radial = points - points.mean(axis=0)
+    along = np.einsum("ij,ij->i", radial, n)
+    ambiguous = np.abs(along) <= _AMBIGUOUS_SIN * np.linalg.norm(radial, axis=1)
+    flip = np.where(ambiguous, n @ up < 0, along < 0)
+    n[flip] *= -1.0
+    return n
+
+
+def _arm_frame(up: np.ndarray) -> np.ndarray:
+    """Arm orientation in the cloud frame: z ∥ up, x the cloud x made orthogonal to up."""
+    seed = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = seed - (seed @ up) * up
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(up, x), up])
+
+
+def _rotation_z_to(targets: np.ndarray) -> np.ndarray:
+    """(V, 3, 3) smallest rotations taking e_z onto each unit target (Rodrigues)."""
+    t = targets / np.linalg.norm(targets, axis=1, keepdims=True)
+    k = np.column_stack([-t[:, 1], t[:, 0], np.zeros(len(t))])  # e_z × t
+    s2 = np.einsum("ij,ij->i", k, k)
+    c = t[:, 2]
+    kx = np.zeros((len(t), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    kx[:, 1, 0], kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    kx[:, 2, 0], kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    scale = np.divide(1.0 - c, s2, out=np.zeros_like(c), where=s2 > 1e-24)
+    rot = np.eye(3) + kx + (kx @ kx) * scale[:, None, None]
+    antiparallel = (s2 <= 1e-24) & (c < 0)
+    rot[antiparallel] = _FLIP  # π about x
+    return rot
+
+
+def _split_transform(transform: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    if transform is None:
+        return np.eye(3), np.zeros(3)
+    t = np.asarray(transform, dtype=np.float64)
+    if t.shape != (4, 4) or not np.allclose(t[3], [0, 0, 0, 1]):
+        raise ValueError(f"camera_to_base must be a 4×4 homogeneous transform, got shape {t.shape}")
+    rot = t[:3, :3]
+    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+        raise ValueError("camera_to_base rotation is not a proper rotation")
+    return rot, t[:3, 3]
