@@ -26,7 +26,6 @@ from prospect_flow import topics
 from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
 from prospect_flow.launch import free_port, sync
 from prospect_flow.recording import RecordConfig, Recorder
-from prospect_flow.recording.writer import McapWriter
 
 SIZES = {"100B": (100, 200_000), "1KB": (1024, 200_000), "64KB": (64 * 1024, 4_000), "4MB": (4 * 1024 * 1024, 40)}
 TOPIC = "prospect/bench/payload"
@@ -45,16 +44,16 @@ PUBLISHER = textwrap.dedent("""
     payload = to_ndarray(arr).SerializeToString()[:size]
     with ZenohBus(ZenohConfig(listen=("tcp/127.0.0.1:0",), connect=(f"tcp/127.0.0.1:{port}",))) as bus:
         bus.wait_alive("@prospect/alive/recorder/*", 1, timeout_s=20)
-        while not bus.has_subscribers("%s", "%s"):
+        while not bus.has_subscribers(TOPIC, SCHEMA):
             time.sleep(0.01)
         t0 = time.perf_counter()
         for i in range(1, n + 1):
-            bus.publish_envelope(Envelope("%s", "%s", payload, i, i))
+            bus.publish_envelope(Envelope(TOPIC, SCHEMA, payload, i, i))
         t_pub = time.perf_counter() - t0
         bus.query("@prospect/sync/recorder", timeout_s=120)
         t_all = time.perf_counter() - t0
         print(t_pub, t_all, flush=True)
-""" % (TOPIC, SCHEMA, TOPIC, SCHEMA))
+""").replace("TOPIC", repr(TOPIC)).replace("SCHEMA", repr(SCHEMA))
 
 
 def payload(size: int) -> bytes:

@@ -72,7 +72,9 @@ class Calibrator(Node):
 
     def _calibrate(self, sample: pb.RawSpectrum, dark: pb.ReferenceSpectrum, white: pb.ReferenceSpectrum):
         if list(sample.wavelengths_nm) != list(dark.wavelengths_nm):
-            raise CalibrationError(f"acquisition {sample.header.acquisition_id}: wavelength axis differs from references")
+            raise CalibrationError(
+                f"acquisition {sample.header.acquisition_id}: wavelength axis differs from references"
+            )
         d = repeated_array(dark.median_counts)
         span = repeated_array(white.median_counts) - d
         if np.any(span <= 0):

@@ -112,8 +112,8 @@ def cmd_replay(args) -> int:
         return 0
     if args.verify or args.out or args.set:
         raise ConfigError("--out, --verify and --set go with --nodes")
-    from prospect_flow.bus.zenoh_bus import ZenohBus
     from prospect_flow import topics
+    from prospect_flow.bus.zenoh_bus import ZenohBus
     from prospect_flow.launch import stop_on_signals
 
     stop = stop_on_signals()

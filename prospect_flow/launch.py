@@ -100,8 +100,8 @@ def _tick(bus, stamp_ns: int) -> None:
 
 def run_demo(out: Path, *, seed: int = 0, samples: int = 40, in_process: bool = False, log=print) -> DemoResult:
     """Record the demo spectrometer + calibrator, reprocess the calibrator, verify, check determinism."""
-    from prospect_flow.replay import node_specs, reprocess, verify
     from prospect_flow.recording.reader import RecordingReader
+    from prospect_flow.replay import node_specs, reprocess, verify
 
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "demo.mcap"

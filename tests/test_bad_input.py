@@ -4,6 +4,7 @@ import random
 import threading
 
 import pytest
+from conftest import ROOT, prospect
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -14,8 +15,6 @@ from prospect_flow.messages import pb
 from prospect_flow.node import load_node
 from prospect_flow.recording import McapWriter, RecordingReader, info, recover
 from prospect_flow.replay import node_specs, play, reprocess
-
-from conftest import ROOT, prospect
 
 DEMO = ROOT / "recordings" / "demo.mcap"
 DEMO_BYTES = DEMO.read_bytes()

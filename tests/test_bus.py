@@ -9,6 +9,7 @@ import threading
 
 import psutil
 import pytest
+from conftest import free_port
 
 from prospect_flow import topics
 from prospect_flow.bus import Envelope, InProcessBus
@@ -17,8 +18,6 @@ from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
 from prospect_flow.errors import BusError, ConfigError
 from prospect_flow.messages import pb
 from prospect_flow.node import Node, NodeHost
-
-from conftest import free_port
 
 
 class Echo(Node):

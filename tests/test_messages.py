@@ -7,6 +7,7 @@ import textwrap
 import numpy as np
 import pytest
 import zenoh
+from conftest import ROOT
 from google.protobuf.message import Message
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -17,8 +18,6 @@ from prospect_flow.bus import Envelope
 from prospect_flow.errors import MessageError
 from prospect_flow.messages import codec, from_ndarray, pb, repeated_array, set_repeated, to_ndarray
 from prospect_flow.recording import McapWriter, RecordingReader
-
-from conftest import ROOT
 
 
 def _populated(cls: type[Message], i: int) -> Message:
@@ -107,7 +106,8 @@ def test_recording_decodes_with_plain_mcap_and_no_project_code(tmp_path):
         from mcap.reader import make_reader
         from mcap_protobuf.decoder import DecoderFactory
         with open({str(path)!r}, "rb") as f:
-            for schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for schema, channel, message, decoded in reader.iter_decoded_messages():
                 print(channel.topic, schema.name, type(decoded).__name__, len(decoded.ListFields()))
         assert not any(m.startswith("prospect_flow") for m in sys.modules), "project code was imported"
     """)

@@ -4,14 +4,13 @@ import json
 import struct
 
 import pytest
+from conftest import prospect
 
 from prospect_flow import topics
 from prospect_flow.bus import Envelope, InProcessBus
 from prospect_flow.errors import RecordingError
 from prospect_flow.messages import pb
 from prospect_flow.recording import McapWriter, RecordConfig, Recorder, RecordingReader, info, recover
-
-from conftest import prospect
 
 
 def _write(path, n=300, *, chunk_size=2048, topic=topics.SPECTRUM_RAW.key):
@@ -38,12 +37,15 @@ def test_recorder_on_a_bus_writes_schemas_stamps_and_excludes(tmp_path):
     rec.close()
     with RecordingReader(path) as r:
         msgs = list(r.messages([topics.SPECTRUM_RAW.key]))
-        assert r.topics == {topics.SPECTRUM_RAW.key: "prospect.RawSpectrum", "prospect/health/recorder": "prospect.Health"}
+        assert r.topics == {
+            topics.SPECTRUM_RAW.key: "prospect.RawSpectrum",
+            "prospect/health/recorder": "prospect.Health",
+        }
         (final,) = [pb.Health.FromString(m.envelope.payload) for m in r.messages(["prospect/health/*"])]
     assert final.processed == 5 and final.topic_counts[topics.SPECTRUM_RAW.key] == 5
     assert [m.envelope.stamp_ns for m in msgs] == [123, 124, 125, 126, 127]  # publish_time = sample time
     assert [m.envelope.sequence for m in msgs] == [1, 2, 3, 4, 5]
-    assert all(a.log_time_ns <= b.log_time_ns for a, b in zip(msgs, msgs[1:]))
+    assert all(a.log_time_ns <= b.log_time_ns for a, b in zip(msgs, msgs[1:], strict=False))
 
 
 def test_info_reports_counts_rates_and_schemas(tmp_path):
@@ -108,7 +110,8 @@ def test_cli_gives_one_line_errors_for_bad_files(tmp_path, content):
     path = tmp_path / "x.mcap"
     if content is not None:
         path.write_bytes(content)
-    for args in (["info", str(path)], ["replay", str(path), "--nodes", "calibrator", "--out", str(tmp_path / "o.mcap")]):
+    replay = ["replay", str(path), "--nodes", "calibrator", "--out", str(tmp_path / "o.mcap")]
+    for args in (["info", str(path)], replay):
         out = prospect(*args)
         assert out.returncode != 0
         assert "Traceback" not in out.stderr

@@ -6,6 +6,7 @@ import threading
 import time
 
 import pytest
+from conftest import ROOT, prospect, spawn, wait_for_line
 
 from prospect_flow import topics
 from prospect_flow.bus.zenoh_bus import ZenohBus
@@ -15,8 +16,6 @@ from prospect_flow.messages import pb
 from prospect_flow.node import load_node
 from prospect_flow.recording import RecordingReader, info
 from prospect_flow.replay import node_specs, reprocess, verify
-
-from conftest import ROOT, prospect, spawn, wait_for_line
 
 COMMITTED = ROOT / "recordings" / "demo.mcap"
 

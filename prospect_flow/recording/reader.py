@@ -83,7 +83,8 @@ class RecordingReader:
                 return
         try:
             for schema, channel, message in self._reader.iter_messages(topics=wanted, log_time_order=False):
-                env = Envelope(channel.topic, _schema_name(schema), message.data, message.publish_time, message.sequence)
+                name = _schema_name(schema)
+                env = Envelope(channel.topic, name, message.data, message.publish_time, message.sequence)
                 yield Recorded(env, message.log_time)
         except _READ_ERRORS as e:
             raise RecordingError(

@@ -10,7 +10,14 @@ from mcap.writer import CompressionType, Writer
 
 from prospect_flow.errors import RecordingError
 from prospect_flow.recording.reader import RecordingReader
-from prospect_flow.recording.salvage import ChannelRec, MessageRec, MetadataRec, SalvageReport, SchemaRec, salvage
+from prospect_flow.recording.salvage import (
+    ChannelRec,
+    MessageRec,
+    MetadataRec,
+    SalvageReport,
+    SchemaRec,
+    salvage,
+)
 from prospect_flow.recording.writer import LIBRARY, PROFILE
 
 
