@@ -19,10 +19,11 @@ MESSAGES = Path(__file__).resolve().parent.parent / "prospect_flow" / "messages"
 
 
 def foxglove_descriptor_set() -> bytes:
-    import foxglove_schemas_protobuf
-    from google.protobuf import descriptor_pb2
     import importlib
     import pkgutil
+
+    import foxglove_schemas_protobuf
+    from google.protobuf import descriptor_pb2
 
     fds = descriptor_pb2.FileDescriptorSet()
     seen: set[str] = set()
