@@ -93,7 +93,7 @@ def recorder_over_zenoh(path: Path, size: int, n: int) -> tuple[float, int]:
     return n / t_all, n - written
 
 
-def replay_max_speed(path: Path) -> tuple[float, float]:
+def replay_max_speed(path: Path) -> tuple[float, float, int]:
     """play() of a recording into a live recorder in another process vs plain reading of the file."""
     from prospect_flow.recording import RecordingReader
     from prospect_flow.replay import play
@@ -118,7 +118,7 @@ def replay_max_speed(path: Path) -> tuple[float, float]:
             rate = result.published / (time.perf_counter() - t0)
         rec.terminate()
         rec.wait(30)
-    lost = result.published - health.topic_counts.get(TOPIC, 0)
+    lost = result.counts[TOPIC] - health.topic_counts.get(TOPIC, 0)
     return rate, read_rate, lost
 
 
