@@ -36,25 +36,40 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
+class NodeProcess:
+    """One node hosted on a live bus: NodeInfo and Health (with the bus's drop counts) on demand,
+    a sync barrier and a liveliness token. `prospect node NAME` runs one of these."""
+
+    def __init__(self, cls, bus: ZenohBus, *, seed: int, params) -> None:
+        self.bus = bus
+        self.name = cls.name
+        self.host = NodeHost(cls, bus, seed=seed, params=params)
+        bus.serve(topics.sync_key(self.name), lambda _: self.health().SerializeToString())
+        bus.declare_alive(topics.liveliness_key("node", self.name))
+
+    def health(self) -> pb.Health:
+        d = self.bus.dispatcher
+        return self.host.health(time.time_ns(), received=d.received, dropped=d.dropped, queue_depth=d.depth)
+
+    def beat(self) -> None:
+        """Publish NodeInfo and Health; runs on the bus worker, in order with the node's own work."""
+        self.bus.publish(topics.NODE_INFO.key_for(self.name), self.host.info(time.time_ns()))
+        self.bus.publish(topics.HEALTH.key_for(self.name), self.health())
+
+    def close(self) -> None:
+        self.host.close()
+
+
 def run_node(name: str, *, seed: int, overrides: Mapping[str, str], zenoh: ZenohConfig, stop: threading.Event) -> None:
-    """Host one node over Zenoh until `stop`: NodeInfo and Health once a second, a liveliness token."""
+    """Host one node over Zenoh until `stop`, with a heartbeat once a second."""
     cls = load_node(name)
     params = parse_params(cls.Params, overrides, node=name)
     with ZenohBus(zenoh) as bus:
-        host = NodeHost(cls, bus, seed=seed, params=params)
-
-        def beat() -> None:
-            now = time.time_ns()
-            bus.publish(topics.NODE_INFO.key_for(name), host.info(now))
-            health = host.health(now, dropped=bus.dispatcher.dropped, queue_depth=bus.dispatcher.depth)
-            bus.publish(topics.HEALTH.key_for(name), health)
-
-        bus.serve(topics.sync_key(name), lambda _: host.health(time.time_ns()).SerializeToString())
-        bus.dispatcher.submit_control(beat)
-        bus.declare_alive(topics.liveliness_key("node", name))
+        proc = NodeProcess(cls, bus, seed=seed, params=params)
+        bus.dispatcher.submit_control(proc.beat)
         while not stop.wait(HEARTBEAT_S):
-            bus.dispatcher.submit_control(beat)
-        host.close()
+            bus.dispatcher.submit_control(proc.beat)
+        proc.close()
 
 
 def run_recorder(config: RecordConfig, *, zenoh: ZenohConfig, stop: threading.Event, on_ready=None) -> pb.Health:

@@ -164,3 +164,49 @@ def test_one_session_per_process_and_bad_endpoints(zenoh_port):
         ZenohConfig(listen=("127.0.0.1:7447",))
     with pytest.raises(ConfigError, match="zenoh.mode"):
         ZenohConfig(mode="mesh")
+
+
+class Slow(Node):
+    name = "slow"
+    inputs = (topics.SPECTRUM_RAW.key,)
+    gate = threading.Event()
+
+    def on_message(self, topic, msg):
+        self.gate.wait(10)
+        return []
+
+
+def test_a_slow_node_drops_are_counted_and_published_on_its_health_topic():
+    from prospect_flow.launch import NodeProcess
+
+    port = free_port()
+    n = 200
+    health = []
+    got_health = threading.Event()
+
+    def on_health(env):
+        health.append(pb.Health.FromString(env.payload))
+        got_health.set()
+
+    config = ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",), queue_capacity=10)
+    with ZenohBus(config) as bus:
+        proc = NodeProcess(Slow, bus, seed=0, params=Slow.Params())
+        bus.subscribe(topics.HEALTH.key_for("slow"), on_health)
+
+        def release(query):  # the publisher's barrier arrives after its last sample: let the node go
+            Slow.gate.set()
+            query.reply(query.key_expr, b"ok")
+
+        queryable = bus.session.declare_queryable("@prospect/sync/test", release)
+        bus.declare_alive("@prospect/alive/test/sub")
+        pub = subprocess.run([sys.executable, "-c", PUBLISHER, str(port), str(n)], capture_output=True, text=True,
+                             timeout=60)
+        assert pub.returncode == 0, pub.stderr
+        queryable.undeclare()
+        bus.dispatcher.submit_control(proc.beat)
+        assert got_health.wait(10)
+        proc.close()
+    h = health[-1]
+    assert h.source == "slow"
+    assert h.received == n and h.dropped > 0
+    assert h.processed == n - h.dropped  # every sample is either handled or counted as dropped
