@@ -142,7 +142,9 @@ class NodeHost:
         msg.outputs.extend(self.node_cls.outputs)
         return msg
 
-    def health(self, stamp_ns: int, *, received: int | None = None, dropped: int = 0, queue_depth: int = 0) -> pb.Health:
+    def health(
+        self, stamp_ns: int, *, received: int | None = None, dropped: int = 0, queue_depth: int = 0
+    ) -> pb.Health:
         """Counters; `received` and `dropped` come from the live bus's queue when there is one."""
         msg = pb.Health(
             source=self.node_cls.name,

@@ -107,3 +107,20 @@ def test_ply_loader_refuses_other_files(tmp_path):
     np.savez(tmp_path / "x.npz", a=np.zeros(1))
     with pytest.raises(ValueError, match="version"):
         load_npz(tmp_path / "x.npz")
+
+
+def test_mcap_round_trip_is_bit_exact(tmp_path):
+    from prospect_flow.recording.clouds import load_mcap, save_mcap
+
+    rng = np.random.default_rng(5)
+    cloud = SpectralCloud(rng.normal(size=(500, 3)), wavelengths_nm=np.linspace(500, 1100, 16))
+    for acq in range(1, 6):
+        idx = np.unique(rng.integers(0, 500, size=60))
+        cloud.annotate(idx, rng.random(16).astype(np.float32), acquisition_id=acq, time_ns=acq * 10)
+    save_mcap(cloud, tmp_path / "c.mcap", stamp_ns=99, scan_id="s1")
+    back = load_mcap(tmp_path / "c.mcap")
+    a, b = cloud.to_arrays(), back.to_arrays()
+    for name in a.__dataclass_fields__:
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    seen = np.concatenate([o.indices for o in cloud.observations])
+    assert not back.observed[np.setdiff1d(np.arange(500), seen)].any()

@@ -278,20 +278,30 @@ class Association(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., point_indices: _Optional[_Union[NdArray, _Mapping]] = ..., depth_m: _Optional[float] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
 
 class SpectralCloud(_message.Message):
-    __slots__ = ("header", "cloud_id", "points", "reflectance", "observation_count", "wavelengths_nm")
+    __slots__ = ("header", "cloud_id", "points", "reflectance", "observation_count", "wavelengths_nm", "acquisition_ids", "acquisition_time_ns", "acquisition_reflectance", "acquisition_offsets", "acquisition_indices")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     CLOUD_ID_FIELD_NUMBER: _ClassVar[int]
     POINTS_FIELD_NUMBER: _ClassVar[int]
     REFLECTANCE_FIELD_NUMBER: _ClassVar[int]
     OBSERVATION_COUNT_FIELD_NUMBER: _ClassVar[int]
     WAVELENGTHS_NM_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_IDS_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_TIME_NS_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_REFLECTANCE_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_OFFSETS_FIELD_NUMBER: _ClassVar[int]
+    ACQUISITION_INDICES_FIELD_NUMBER: _ClassVar[int]
     header: Header
     cloud_id: str
     points: NdArray
     reflectance: NdArray
     observation_count: NdArray
     wavelengths_nm: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., points: _Optional[_Union[NdArray, _Mapping]] = ..., reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., observation_count: _Optional[_Union[NdArray, _Mapping]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ...) -> None: ...
+    acquisition_ids: NdArray
+    acquisition_time_ns: NdArray
+    acquisition_reflectance: NdArray
+    acquisition_offsets: NdArray
+    acquisition_indices: NdArray
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., points: _Optional[_Union[NdArray, _Mapping]] = ..., reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., observation_count: _Optional[_Union[NdArray, _Mapping]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., acquisition_ids: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_time_ns: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_offsets: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_indices: _Optional[_Union[NdArray, _Mapping]] = ...) -> None: ...
 
 class ScanEvent(_message.Message):
     __slots__ = ("header", "state", "reason", "source")

@@ -350,3 +350,37 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
     view = arr.view()
     view.flags.writeable = False
     return view
+
+
+_MESSAGE_ARRAYS = {  # CloudArrays field -> SpectralCloud message field
+    "points": "points",
+    "reflectance": "reflectance",
+    "count": "observation_count",
+    "acquisition_ids": "acquisition_ids",
+    "acquisition_time_ns": "acquisition_time_ns",
+    "acquisition_reflectance": "acquisition_reflectance",
+    "acquisition_offsets": "acquisition_offsets",
+    "acquisition_indices": "acquisition_indices",
+}
+
+
+def to_message(cloud: SpectralCloud, *, stamp_ns: int = 0, scan_id: str = "", cloud_id: str = ""):
+    """The cloud as a `prospect.SpectralCloud` message (arrays as raw little-endian bytes)."""
+    from prospect_flow.messages import pb, set_repeated, to_ndarray
+
+    arrays = cloud.to_arrays()
+    msg = pb.SpectralCloud(cloud_id=cloud_id)
+    msg.header.stamp_ns = stamp_ns
+    msg.header.scan_id = scan_id
+    for name, field in _MESSAGE_ARRAYS.items():
+        to_ndarray(getattr(arrays, name), out=getattr(msg, field))
+    set_repeated(msg.wavelengths_nm, arrays.wavelengths_nm)
+    return msg
+
+
+def from_message(msg) -> SpectralCloud:
+    """Rebuild a cloud from a `prospect.SpectralCloud` message, bit for bit."""
+    from prospect_flow.messages import from_ndarray, repeated_array
+
+    fields = {name: from_ndarray(getattr(msg, field)) for name, field in _MESSAGE_ARRAYS.items()}
+    return SpectralCloud.from_arrays(CloudArrays(wavelengths_nm=repeated_array(msg.wavelengths_nm), **fields))
