@@ -1,36 +1,50 @@
 """Calibrator: raw dark/white captures -> median references; raw samples -> reflectance.
 
 Joins by ids, never by arrival order: references are keyed by (scan id, integration time), and a
-sample that arrives before its references is held until they are complete.
+sample that arrives before its references is held until they are complete. A sample or reference
+that cannot be calibrated (saturated, NaN, axis or integration time mismatch) is reported as a
+scan event with the reason, and the node carries on.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from prospect_flow import topics
 from prospect_flow.errors import CalibrationError
 from prospect_flow.messages import pb, repeated_array, set_repeated
 from prospect_flow.node import Node
+from prospect_flow.spectral import calibration as cal
+
+_KINDS = {pb.SPECTRUM_DARK: cal.ReferenceKind.DARK, pb.SPECTRUM_WHITE: cal.ReferenceKind.WHITE}
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    captures: int = 10  # median over N captures at the same integration time (paper)
+    captures: int = cal.DEFAULT_CAPTURES  # median over N captures at the same integration time (paper)
+
+
+def raw_from_message(msg: pb.RawSpectrum) -> cal.RawSpectrum:
+    return cal.RawSpectrum(
+        counts=repeated_array(msg.counts),
+        wavelengths_nm=repeated_array(msg.wavelengths_nm),
+        integration_time_us=msg.integration_time_us,
+        time_ns=msg.header.stamp_ns,
+        acquisition_id=msg.header.acquisition_id,
+        max_count=int(msg.max_count) if msg.max_count > 0 else None,
+    )
 
 
 class Calibrator(Node):
     name = "calibrator"
     inputs = (topics.SPECTRUM_RAW.key,)
-    outputs = (topics.SPECTRUM_REFERENCE.key, topics.SPECTRUM_CALIBRATED.key)
+    outputs = (topics.SPECTRUM_REFERENCE.key, topics.SPECTRUM_CALIBRATED.key, topics.NODE_EVENT.key_for("calibrator"))
     Params = Params
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
         self.captures: dict[tuple[str, int, int], list[pb.RawSpectrum]] = {}
-        self.references: dict[tuple[str, int, int], pb.ReferenceSpectrum] = {}
+        self.references: dict[tuple[str, int, int], tuple[pb.ReferenceSpectrum, cal.Reference]] = {}
         self.pending: dict[tuple[str, int], list[pb.RawSpectrum]] = {}
 
     def on_message(self, topic, msg: pb.RawSpectrum):
@@ -38,53 +52,49 @@ class Calibrator(Node):
         if msg.kind == pb.SPECTRUM_SAMPLE:
             self.pending.setdefault(key, []).append(msg)
             return self._flush(key)
-        frames = self.captures.setdefault((*key, msg.kind), [])
-        if (*key, msg.kind) in self.references:
+        ref_key = (*key, msg.kind)
+        if ref_key in self.references:
             return []  # extra captures after the reference is complete are ignored
+        frames = self.captures.setdefault(ref_key, [])
         frames.append(msg)
         if len(frames) < self.params.captures:
             return []
-        ref = self._reference(frames, msg.kind)
-        self.references[(*key, msg.kind)] = ref
-        return [(topics.SPECTRUM_REFERENCE.key, ref), *self._flush(key)]
-
-    def _reference(self, frames: list[pb.RawSpectrum], kind: int) -> pb.ReferenceSpectrum:
-        stack = np.stack([repeated_array(f.counts) for f in frames])
+        del self.captures[ref_key]
         last = frames[-1]
-        ref = pb.ReferenceSpectrum(
-            kind=kind,
-            integration_time_us=last.integration_time_us,
-            captures=len(frames),
-            reference_id=f"{last.header.scan_id}/{pb.SpectrumKind.Name(kind).lower()}/{last.header.acquisition_id}",
-        )
-        ref.header.CopyFrom(last.header)
-        set_repeated(ref.median_counts, np.median(stack, axis=0))
-        ref.wavelengths_nm.extend(last.wavelengths_nm)
-        return ref
+        ref_id = f"{last.header.scan_id}/{pb.SpectrumKind.Name(msg.kind).lower()}/{last.header.acquisition_id}"
+        try:
+            ref = cal.make_reference([raw_from_message(f) for f in frames], kind=_KINDS[msg.kind],
+                                     reference_id=ref_id, min_captures=self.params.captures)
+        except CalibrationError as e:
+            return [self._event(last, f"reference {ref_id} refused: {e}")]
+        out = pb.ReferenceSpectrum(kind=msg.kind, reference_id=ref.reference_id,
+                                   integration_time_us=ref.integration_time_us, captures=ref.capture_count)
+        out.header.CopyFrom(last.header)
+        set_repeated(out.median_counts, ref.spectrum)
+        out.wavelengths_nm.extend(last.wavelengths_nm)
+        self.references[ref_key] = (out, ref)
+        return [(topics.SPECTRUM_REFERENCE.key, out), *self._flush(key)]
 
     def _flush(self, key: tuple[str, int]):
         dark = self.references.get((*key, pb.SPECTRUM_DARK))
         white = self.references.get((*key, pb.SPECTRUM_WHITE))
         if dark is None or white is None:
             return []
-        out = [(topics.SPECTRUM_CALIBRATED.key, self._calibrate(s, dark, white)) for s in self.pending.pop(key, [])]
-        return out
+        return [self._calibrate(s, dark[1], white[1]) for s in self.pending.pop(key, [])]
 
-    def _calibrate(self, sample: pb.RawSpectrum, dark: pb.ReferenceSpectrum, white: pb.ReferenceSpectrum):
-        if list(sample.wavelengths_nm) != list(dark.wavelengths_nm):
-            raise CalibrationError(
-                f"acquisition {sample.header.acquisition_id}: wavelength axis differs from references"
-            )
-        d = repeated_array(dark.median_counts)
-        span = repeated_array(white.median_counts) - d
-        if np.any(span <= 0):
-            bad = np.flatnonzero(span <= 0)
-            raise CalibrationError(f"white <= dark in {bad.size} band(s), first at index {bad[0]}")
-        reflectance = (repeated_array(sample.counts) - d) / span  # S_cal = (S - D)/(L - D)
-        out = pb.CalibratedSpectrum(
-            integration_time_us=sample.integration_time_us, dark_id=dark.reference_id, white_id=white.reference_id
-        )
+    def _calibrate(self, sample: pb.RawSpectrum, dark: cal.Reference, white: cal.Reference):
+        try:
+            result = cal.calibrate(raw_from_message(sample), dark, white)
+        except CalibrationError as e:
+            return self._event(sample, str(e))
+        out = pb.CalibratedSpectrum(integration_time_us=result.integration_time_us, dark_id=result.dark_id,
+                                    white_id=result.white_id)
         out.header.CopyFrom(sample.header)
-        set_repeated(out.reflectance, reflectance)
+        set_repeated(out.reflectance, result.reflectance)
         out.wavelengths_nm.extend(sample.wavelengths_nm)
-        return out
+        return topics.SPECTRUM_CALIBRATED.key, out
+
+    def _event(self, msg: pb.RawSpectrum, reason: str):
+        event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source=self.name)
+        event.header.CopyFrom(msg.header)
+        return topics.NODE_EVENT.key_for(self.name), event

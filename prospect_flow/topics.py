@@ -38,7 +38,8 @@ class Topic:
 CLOCK = Topic("prospect/clock", pb.Clock, "sim (or replayed) time")
 HEALTH = Topic("prospect/health/*", pb.Health, "per node/recorder counters, once a second")
 NODE_INFO = Topic("prospect/node/*/info", pb.NodeInfo, "node name, seed and params, once a second")
-SCAN_EVENT = Topic("prospect/scan/event", pb.ScanEvent, "scan state changes and errors")
+SCAN_EVENT = Topic("prospect/scan/event", pb.ScanEvent, "scan state changes and errors (the sequencer)")
+NODE_EVENT = Topic("prospect/node/*/event", pb.ScanEvent, "errors a node reports about its inputs")
 SERVO_COMMAND = Topic("prospect/servo/command", pb.ServoCommand, "IK goals for the six servos")
 SERVO_STATE = Topic("prospect/servo/state", pb.ServoState, "present servo positions and errors")
 STEWART_TARGET = Topic("prospect/stewart/target", pb.StewartPose, "platform pose requested")
@@ -58,7 +59,7 @@ ASSOCIATION = Topic("prospect/association", pb.Association, "points inside the a
 SPECTRAL_CLOUD = Topic("prospect/cloud/spectral", pb.SpectralCloud, "the 4D cloud")
 
 CATALOGUE: tuple[Topic, ...] = (
-    CLOCK, HEALTH, NODE_INFO, SCAN_EVENT, SERVO_COMMAND, SERVO_STATE, STEWART_TARGET,
+    CLOCK, HEALTH, NODE_INFO, NODE_EVENT, SCAN_EVENT, SERVO_COMMAND, SERVO_STATE, STEWART_TARGET,
     STEWART_MEASURED, TOF_RANGES, LAMP_COMMAND, LAMP_STATE, SPECTRUM_RAW, SPECTRUM_REFERENCE,
     SPECTRUM_CALIBRATED, CAMERA_POINTS, OBJECT_CLOUD, PLAN, ARM_POSE, TF, ASSOCIATION, SPECTRAL_CLOUD,
 )

@@ -124,3 +124,28 @@ def test_sigkilled_recorder_loses_under_one_second(zenoh_port, tmp_path):
     assert seqs == list(range(1, len(seqs) + 1))
     assert 0 <= lost < rate_hz, f"lost {lost} of {sent} samples ({lost / rate_hz:.2f} s)"
     assert "recovered" in out.stdout
+
+
+def test_calibrator_reports_a_saturated_sample_as_a_scan_event_and_carries_on(tmp_path):
+    src = tmp_path / "saturated.mcap"
+    from prospect_flow.recording import McapWriter
+
+    with RecordingReader(COMMITTED) as r, McapWriter(src) as w:
+        n_samples = 0
+        for rec in r.messages():
+            env = rec.envelope
+            if env.topic == topics.SPECTRUM_RAW.key:
+                m = pb.RawSpectrum.FromString(env.payload)
+                if m.kind == pb.SPECTRUM_SAMPLE:
+                    n_samples += 1
+                    if n_samples == 3:
+                        m.counts[40] = m.max_count
+                        env = env._replace(payload=m.SerializeToString())
+            w.write(env, rec.log_time_ns)
+    result = reprocess(src, tmp_path / "out.mcap", _specs(src, ["calibrator"]))
+    assert result.derived[topics.SPECTRUM_CALIBRATED.key] == n_samples - 1
+    events = topics.NODE_EVENT.key_for("calibrator")
+    assert result.derived[events] == 1
+    with RecordingReader(tmp_path / "out.mcap") as r:
+        (event,) = [pb.ScanEvent.FromString(m.envelope.payload) for m in r.messages([events])]
+    assert event.state == pb.SCAN_ERROR and "saturated" in event.reason and event.source == "calibrator"
