@@ -147,6 +147,15 @@ def cmd_demo(args) -> int:
     return 0 if res.deterministic else 3
 
 
+def cmd_view(args) -> int:
+    from prospect_flow.viz.rerun_view import build_view
+
+    stats = build_view(args.file, args.save, spawn=args.save is None)
+    where = args.save if args.save is not None else "the Rerun viewer"
+    print(f"logged {sum(stats.logged.values())} entries on {len(stats.logged)} entities to {where}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="prospect", description="PROSPECT robot spectroscopy dataflow")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -193,6 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _zenoh_args(n)
     n.set_defaults(func=cmd_node)
+
+    v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
+    v.add_argument("file", type=Path, metavar="FILE.mcap")
+    v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write an .rrd instead of spawning a viewer")
+    v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="record -> replay -> verify with the demo spectrometer and calibrator")
     d.add_argument("--out", type=Path, default=Path("out/demo"))

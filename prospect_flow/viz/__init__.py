@@ -1,1 +1,1 @@
-
+"""Rerun views of recordings."""

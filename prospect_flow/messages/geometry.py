@@ -1,0 +1,78 @@
+"""numpy <-> Foxglove geometry: point clouds (packed float64 xyz), poses, transforms. Bit-exact."""
+
+from __future__ import annotations
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from scipy.spatial.transform import Rotation
+
+from prospect_flow.errors import MessageError
+
+_TYPES = {PackedElementField.FLOAT32: "<f4", PackedElementField.FLOAT64: "<f8"}
+
+
+def set_stamp(timestamp, stamp_ns: int) -> None:
+    timestamp.seconds, timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
+
+
+def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str) -> PointCloud:
+    """(N, 3) metres -> foxglove.PointCloud with float64 x, y, z (Foxglove and Rerun render it)."""
+    pts = np.ascontiguousarray(points, dtype="<f8")
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise MessageError(f"point cloud must be (N, 3), got {pts.shape}")
+    msg = PointCloud(frame_id=frame_id, point_stride=24, data=pts.tobytes())
+    set_stamp(msg.timestamp, stamp_ns)
+    msg.pose.orientation.w = 1.0
+    for i, name in enumerate("xyz"):
+        msg.fields.add(name=name, offset=8 * i, type=PackedElementField.FLOAT64)
+    return msg
+
+
+def cloud_points(msg: PointCloud) -> np.ndarray:
+    """x, y, z of a foxglove.PointCloud (float32 or float64 fields, any stride) as (N, 3) float64."""
+    fields = {f.name: f for f in msg.fields}
+    if not {"x", "y", "z"} <= set(fields) or msg.point_stride <= 0:
+        raise MessageError("point cloud needs x, y, z fields and a positive point_stride")
+    n, rest = divmod(len(msg.data), msg.point_stride)
+    if rest:
+        raise MessageError(f"point cloud data ({len(msg.data)} B) is not a multiple of its stride {msg.point_stride}")
+    raw = np.frombuffer(msg.data, dtype=np.uint8).reshape(n, msg.point_stride)
+    out = np.empty((n, 3))
+    for i, name in enumerate("xyz"):
+        f = fields[name]
+        dtype = _TYPES.get(f.type)
+        if dtype is None or f.offset + np.dtype(dtype).itemsize > msg.point_stride:
+            raise MessageError(f"point cloud field {name}: unsupported type {f.type} or offset {f.offset}")
+        out[:, i] = raw[:, f.offset:f.offset + np.dtype(dtype).itemsize].copy().view(dtype)[:, 0]
+    return out
+
+
+def to_pose(translation: np.ndarray, rotation: np.ndarray, out: Pose | None = None) -> Pose:
+    """(3,) metres and a (3, 3) rotation -> foxglove.Pose."""
+    pose = out if out is not None else Pose()
+    t = np.asarray(translation, dtype=float)
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t)
+    x, y, z, w = Rotation.from_matrix(np.asarray(rotation, dtype=float)).as_quat()
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = x, y, z, w
+    return pose
+
+
+def from_pose(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """foxglove.Pose -> ((3,) metres, (3, 3) rotation); an all-zero quaternion is identity."""
+    p, q = pose.position, pose.orientation
+    quat = np.array([q.x, q.y, q.z, q.w])
+    if not np.any(quat):
+        quat = np.array([0.0, 0.0, 0.0, 1.0])
+    return np.array([p.x, p.y, p.z]), Rotation.from_quat(quat).as_matrix()
+
+
+def frame_transform(parent: str, child: str, translation, rotation, *, stamp_ns: int) -> FrameTransform:
+    msg = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+    set_stamp(msg.timestamp, stamp_ns)
+    pose = to_pose(translation, rotation)
+    msg.translation.CopyFrom(pose.position)
+    msg.rotation.CopyFrom(pose.orientation)
+    return msg

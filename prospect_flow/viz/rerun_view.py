@@ -1,0 +1,189 @@
+"""A Rerun view built from a recording (never from live state): `prospect view FILE.mcap`.
+
+Entities: /world/object (object cloud, grey), /world/cloud4d (4D cloud in pseudo-colour from three
+bands, unobserved grey), /world/viewpoints (probe axes as arrows), /world/arm and /world/stewart
+(frames over time), /tof/<sensor> and /servo/<id> (time series), /spectra/calibrated and
+/spectra/raw (spectrum vs wavelength), /health/<source>/<counter>. Timelines: `sim_time` (each
+sample's own stamp) and `viewpoint` (the viewpoint index a message carries).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.messages import from_ndarray, pb, repeated_array
+from prospect_flow.messages.geometry import cloud_points, from_pose
+from prospect_flow.recording.reader import RecordingReader
+
+PSEUDO_RGB_NM = (650.0, 580.0, 520.0)  # bands shown as red, green, blue
+UNOBSERVED_RGB = (128, 128, 128)
+
+
+@dataclass
+class ViewStats:
+    """What was logged, per entity path: tests read the .rrd back and compare."""
+
+    logged: dict[str, int] = field(default_factory=dict)
+
+    def count(self, entity: str) -> None:
+        self.logged[entity] = self.logged.get(entity, 0) + 1
+
+
+def pseudo_colour(reflectance: np.ndarray, wavelengths_nm: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """(N, B) reflectance -> (N, 3) uint8 from the bands nearest PSEUDO_RGB_NM; unobserved grey."""
+    bands = [int(np.argmin(np.abs(wavelengths_nm - nm))) for nm in PSEUDO_RGB_NM]
+    rgb = np.nan_to_num(reflectance[:, bands], nan=0.0)
+    colours = (np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)
+    colours[np.asarray(count) == 0] = UNOBSERVED_RGB
+    return colours
+
+
+def _spectrum_strip(wl: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.stack([wl, values], axis=1)
+
+
+def blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="scene"),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/spectra", name="spectra (nm, reflectance)"),
+                rrb.TimeSeriesView(origin="/tof", name="ToF ranges (m)"),
+                rrb.TimeSeriesView(origin="/servo", name="servo angles (rad)"),
+                rrb.TimeSeriesView(origin="/health", name="health"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class _Logger:
+    def __init__(self, rec) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.stats = ViewStats()
+
+    def log(self, entity: str, archetype, *, static: bool = False) -> None:
+        self.rec.log(entity, archetype, static=static)
+        self.stats.count(entity)
+
+    def object_cloud(self, msg) -> None:
+        pts = cloud_points(msg)
+        self.log("/world/object", self.rr.Points3D(pts, colors=[UNOBSERVED_RGB], radii=0.0015))
+
+    def camera_points(self, msg) -> None:
+        self.log("/world/camera_points", self.rr.Points3D(cloud_points(msg), radii=0.001))
+
+    def spectral_cloud(self, msg: pb.SpectralCloud) -> None:
+        pts = from_ndarray(msg.points)
+        colours = pseudo_colour(from_ndarray(msg.reflectance), repeated_array(msg.wavelengths_nm),
+                                from_ndarray(msg.observation_count))
+        self.log("/world/cloud4d", self.rr.Points3D(pts, colors=colours, radii=0.002))
+
+    def plan(self, msg: pb.ViewpointPlan) -> None:
+        tips, axes = [], []
+        for vp in msg.viewpoints:
+            t, r = from_pose(vp.probe_pose)
+            tips.append(t)
+            axes.append(r[:, 2] * msg.scan_distance_m)
+        if tips:
+            self.log("/world/viewpoints", self.rr.Arrows3D(origins=np.array(tips), vectors=np.array(axes)))
+
+    def _frame(self, entity: str, pose) -> None:
+        t, r = from_pose(pose)
+        self.log(entity, self.rr.Transform3D(translation=t, mat3x3=r))
+
+    def arm_pose(self, msg) -> None:
+        self._frame("/world/arm", msg.pose)
+
+    def stewart(self, msg: pb.StewartPose) -> None:
+        self._frame("/world/arm/stewart", msg.pose)
+
+    def tof(self, msg: pb.ToFRanges) -> None:
+        for i, (d, status) in enumerate(zip(msg.distance_m, msg.status, strict=False)):
+            if status == pb.TOF_VALID:
+                self.log(f"/tof/sensor_{i}", self.rr.Scalars(d))
+
+    def servo(self, msg: pb.ServoState) -> None:
+        for i, a in enumerate(msg.present_rad):
+            self.log(f"/servo/{i + 1}", self.rr.Scalars(a))
+
+    def calibrated(self, msg: pb.CalibratedSpectrum) -> None:
+        strip = _spectrum_strip(repeated_array(msg.wavelengths_nm), repeated_array(msg.reflectance))
+        self.log("/spectra/calibrated", self.rr.LineStrips2D([strip]))
+
+    def raw(self, msg: pb.RawSpectrum) -> None:
+        counts = repeated_array(msg.counts)
+        scale = msg.max_count if msg.max_count > 0 else max(float(counts.max()), 1.0)
+        strip = _spectrum_strip(repeated_array(msg.wavelengths_nm), counts / scale)
+        kind = pb.SpectrumKind.Name(msg.kind).removeprefix("SPECTRUM_").lower()
+        self.log(f"/spectra/raw/{kind}", self.rr.LineStrips2D([strip]))
+
+    def health(self, msg: pb.Health) -> None:
+        for name in ("received", "processed", "dropped", "decode_errors"):
+            self.log(f"/health/{msg.source}/{name}", self.rr.Scalars(float(getattr(msg, name))))
+
+    def scan_event(self, msg: pb.ScanEvent) -> None:
+        text = f"{pb.ScanState.Name(msg.state)} {msg.source}: {msg.reason}".strip()
+        level = "ERROR" if msg.state in (pb.SCAN_ERROR, pb.SCAN_ABORTED) else "INFO"
+        self.log("/events", self.rr.TextLog(text, level=level))
+
+
+def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
+    return [
+        (topics.OBJECT_CLOUD.key, log.object_cloud),
+        (topics.CAMERA_POINTS.key, log.camera_points),
+        (topics.SPECTRAL_CLOUD.key, log.spectral_cloud),
+        (topics.PLAN.key, log.plan),
+        (topics.ARM_POSE.key, log.arm_pose),
+        (topics.STEWART_MEASURED.key, log.stewart),
+        (topics.TOF_RANGES.key, log.tof),
+        (topics.SERVO_STATE.key, log.servo),
+        (topics.SPECTRUM_CALIBRATED.key, log.calibrated),
+        (topics.SPECTRUM_RAW.key, log.raw),
+        (topics.HEALTH.key, log.health),
+        (topics.SCAN_EVENT.key, log.scan_event),
+        (topics.NODE_EVENT.key, log.scan_event),
+    ]
+
+
+def build_view(mcap: str | Path, rrd: str | Path | None = None, *, spawn: bool = False) -> ViewStats:
+    """Log a recording to Rerun: into `rrd` (a file), or a spawned viewer."""
+    import rerun as rr
+
+    mcap = Path(mcap)
+    digest = hashlib.sha256(mcap.name.encode()).digest()[:16]
+    rec = rr.RecordingStream("prospect_flow", recording_id=uuid.UUID(bytes=digest))
+    if rrd is not None:
+        rec.save(str(rrd), default_blueprint=blueprint())
+    elif spawn:
+        rec.spawn(default_blueprint=blueprint())
+    log = _Logger(rec)
+    handlers = _handlers(log)
+    with RecordingReader(mcap) as reader:
+        for recd in reader.messages():
+            env = recd.envelope
+            handler = next((h for pattern, h in handlers if topics.intersects(pattern, env.topic)), None)
+            if handler is None:
+                continue
+            msg = env.decode()
+            rec.set_time("sim_time", duration=np.timedelta64(env.stamp_ns, "ns"))
+            header = getattr(msg, "header", None)
+            if header is not None and header.HasField("viewpoint_index"):
+                rec.set_time("viewpoint", sequence=header.viewpoint_index)
+            handler(msg)
+    rec.flush()
+    rec.disconnect()
+    return log.stats
