@@ -138,18 +138,28 @@ class ServoState(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., present_rad: _Optional[_Iterable[float]] = ..., present_ticks: _Optional[_Iterable[int]] = ..., hardware_error: _Optional[_Iterable[int]] = ..., torque_enabled: _Optional[bool] = ...) -> None: ...
 
 class ToFRanges(_message.Message):
-    __slots__ = ("header", "sequence", "distance_m", "status", "lamps_on")
+    __slots__ = ("header", "sequence", "distance_m", "status", "lamps_on", "request_id")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     SEQUENCE_FIELD_NUMBER: _ClassVar[int]
     DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
     STATUS_FIELD_NUMBER: _ClassVar[int]
     LAMPS_ON_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     header: Header
     sequence: int
     distance_m: _containers.RepeatedScalarFieldContainer[float]
     status: _containers.RepeatedScalarFieldContainer[ToFStatus]
     lamps_on: bool
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sequence: _Optional[int] = ..., distance_m: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[ToFStatus, str]]] = ..., lamps_on: _Optional[bool] = ...) -> None: ...
+    request_id: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., sequence: _Optional[int] = ..., distance_m: _Optional[_Iterable[float]] = ..., status: _Optional[_Iterable[_Union[ToFStatus, str]]] = ..., lamps_on: _Optional[bool] = ..., request_id: _Optional[int] = ...) -> None: ...
+
+class ToFRequest(_message.Message):
+    __slots__ = ("header", "request_id")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    request_id: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., request_id: _Optional[int] = ...) -> None: ...
 
 class LampCommand(_message.Message):
     __slots__ = ("header", "command_id", "on")
@@ -174,7 +184,7 @@ class LampState(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., on: _Optional[bool] = ..., output_fraction: _Optional[float] = ...) -> None: ...
 
 class RawSpectrum(_message.Message):
-    __slots__ = ("header", "kind", "counts", "wavelengths_nm", "integration_time_us", "max_count", "capture_index")
+    __slots__ = ("header", "kind", "counts", "wavelengths_nm", "integration_time_us", "max_count", "capture_index", "request_id")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     COUNTS_FIELD_NUMBER: _ClassVar[int]
@@ -182,6 +192,7 @@ class RawSpectrum(_message.Message):
     INTEGRATION_TIME_US_FIELD_NUMBER: _ClassVar[int]
     MAX_COUNT_FIELD_NUMBER: _ClassVar[int]
     CAPTURE_INDEX_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     header: Header
     kind: SpectrumKind
     counts: _containers.RepeatedScalarFieldContainer[float]
@@ -189,7 +200,82 @@ class RawSpectrum(_message.Message):
     integration_time_us: int
     max_count: float
     capture_index: int
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[SpectrumKind, str]] = ..., counts: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., max_count: _Optional[float] = ..., capture_index: _Optional[int] = ...) -> None: ...
+    request_id: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[SpectrumKind, str]] = ..., counts: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., max_count: _Optional[float] = ..., capture_index: _Optional[int] = ..., request_id: _Optional[int] = ...) -> None: ...
+
+class CaptureRequest(_message.Message):
+    __slots__ = ("header", "request_id", "kind", "integration_time_us", "count")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    INTEGRATION_TIME_US_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    request_id: int
+    kind: SpectrumKind
+    integration_time_us: int
+    count: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., request_id: _Optional[int] = ..., kind: _Optional[_Union[SpectrumKind, str]] = ..., integration_time_us: _Optional[int] = ..., count: _Optional[int] = ...) -> None: ...
+
+class CameraRequest(_message.Message):
+    __slots__ = ("header", "request_id")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    request_id: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., request_id: _Optional[int] = ...) -> None: ...
+
+class ArmCommand(_message.Message):
+    __slots__ = ("header", "command_id", "target")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    target: _Pose_pb2.Pose
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., target: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
+
+class ArmState(_message.Message):
+    __slots__ = ("header", "command_id", "pose", "reached", "error")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
+    POSE_FIELD_NUMBER: _ClassVar[int]
+    REACHED_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    command_id: int
+    pose: _Pose_pb2.Pose
+    reached: bool
+    error: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., reached: _Optional[bool] = ..., error: _Optional[str] = ...) -> None: ...
+
+class Acquisition(_message.Message):
+    __slots__ = ("header", "probe_pose", "tof_distance_m", "tof_status", "depth_m", "arm_pose", "stewart_pose")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    PROBE_POSE_FIELD_NUMBER: _ClassVar[int]
+    TOF_DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
+    TOF_STATUS_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_M_FIELD_NUMBER: _ClassVar[int]
+    ARM_POSE_FIELD_NUMBER: _ClassVar[int]
+    STEWART_POSE_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    probe_pose: _Pose_pb2.Pose
+    tof_distance_m: _containers.RepeatedScalarFieldContainer[float]
+    tof_status: _containers.RepeatedScalarFieldContainer[ToFStatus]
+    depth_m: float
+    arm_pose: _Pose_pb2.Pose
+    stewart_pose: _Pose_pb2.Pose
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., tof_distance_m: _Optional[_Iterable[float]] = ..., tof_status: _Optional[_Iterable[_Union[ToFStatus, str]]] = ..., depth_m: _Optional[float] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
+
+class EStop(_message.Message):
+    __slots__ = ("header", "engaged", "reason")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    ENGAGED_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    engaged: bool
+    reason: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., engaged: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class ReferenceSpectrum(_message.Message):
     __slots__ = ("header", "kind", "reference_id", "median_counts", "wavelengths_nm", "integration_time_us", "captures")
