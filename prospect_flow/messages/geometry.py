@@ -50,6 +50,12 @@ def cloud_points(msg: PointCloud) -> np.ndarray:
     return out
 
 
+def cloud_points_in_frame(msg: PointCloud) -> np.ndarray:
+    """The points expressed in `frame_id`: `msg.pose` (the cloud's origin in that frame) applied."""
+    translation, rotation = from_pose(msg.pose)
+    return cloud_points(msg) @ rotation.T + translation
+
+
 def to_pose(translation: np.ndarray, rotation: np.ndarray, out: Pose | None = None) -> Pose:
     """(3,) metres and a (3, 3) rotation -> foxglove.Pose."""
     pose = out if out is not None else Pose()

@@ -1,0 +1,98 @@
+"""Annotator: calibrated spectrum + acquisition (probe pose, ToF) of the same acquisition id ->
+points inside the acceptance cone -> 4D cloud update.
+
+Joins by acquisition id, whichever arrives first. Publishes one Association per acquisition and
+the whole 4D cloud when the scan finishes (and every `cloud_every` acquisitions, if set).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.messages import pb, repeated_array, to_ndarray
+from prospect_flow.messages.geometry import cloud_points, from_pose
+from prospect_flow.node import Node
+from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator
+from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
+
+EVENTS = topics.NODE_EVENT.key_for("annotator")
+
+
+@dataclass(frozen=True, slots=True)
+class Params:
+    na: float = DEFAULT_NA  # fiber numerical aperture: cone half-angle asin(NA)
+    epsilon_m: float = DEFAULT_EPSILON_M  # cone depth = max ToF range + epsilon
+    cloud_every: int = 0  # also publish the 4D cloud every N acquisitions (0: only at the end)
+
+
+class Annotator(Node):
+    name = "annotator"
+    inputs = (topics.OBJECT_CLOUD.key, topics.ACQUISITION.key, topics.SPECTRUM_CALIBRATED.key, topics.SCAN_EVENT.key)
+    outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, EVENTS)
+    Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        self.points: np.ndarray | None = None
+        self.associator: ConeAssociator | None = None
+        self.cloud: SpectralCloud | None = None
+        self.acquisitions: dict[int, pb.Acquisition] = {}
+        self.spectra: dict[int, pb.CalibratedSpectrum] = {}
+        self.scan_id = ""
+        self.done = 0
+
+    def on_message(self, topic, msg):
+        if topic == topics.OBJECT_CLOUD.key:
+            self.points = cloud_points(msg)
+            self.associator = ConeAssociator(self.points, na=self.params.na)
+            self.cloud = None
+            return self._drain()
+        if topic == topics.SCAN_EVENT.key:
+            if msg.state == pb.SCAN_FINISHED and self.cloud is not None:
+                return [self._cloud_message(msg.header.stamp_ns)]
+            return []
+        key = msg.header.acquisition_id
+        if topic == topics.ACQUISITION.key:
+            self.acquisitions[key] = msg
+        else:
+            self.spectra[key] = msg
+        return self._drain()
+
+    def _drain(self):
+        if self.associator is None:
+            return []
+        out = []
+        for key in sorted(set(self.acquisitions) & set(self.spectra)):
+            out.extend(self._annotate(self.acquisitions.pop(key), self.spectra.pop(key)))
+        return out
+
+    def _annotate(self, acq: pb.Acquisition, spectrum: pb.CalibratedSpectrum):
+        tip, rotation = from_pose(acq.probe_pose)
+        ranges = np.array([d for d, s in zip(acq.tof_distance_m, acq.tof_status, strict=False) if s == pb.TOF_VALID])
+        if ranges.size == 0:
+            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason="no valid ToF range: not associated", source=self.name)
+            event.header.CopyFrom(acq.header)
+            return [(EVENTS, event)]
+        depth = float(ranges.max()) + self.params.epsilon_m
+        indices = self.associator.query(tip, rotation[:, 2], depth)
+        wavelengths = repeated_array(spectrum.wavelengths_nm)
+        if self.cloud is None:
+            self.cloud = SpectralCloud(self.points, wavelengths_nm=wavelengths)
+            self.scan_id = acq.header.scan_id
+        self.cloud.annotate(indices, repeated_array(spectrum.reflectance).astype(np.float32),
+                            acquisition_id=acq.header.acquisition_id, time_ns=spectrum.header.stamp_ns)
+        self.done += 1
+        assoc = pb.Association(depth_m=depth)
+        assoc.header.CopyFrom(acq.header)
+        to_ndarray(indices, out=assoc.point_indices)
+        assoc.probe_pose.CopyFrom(acq.probe_pose)
+        out = [(topics.ASSOCIATION.key, assoc)]
+        if self.params.cloud_every and self.done % self.params.cloud_every == 0:
+            out.append(self._cloud_message(spectrum.header.stamp_ns))
+        return out
+
+    def _cloud_message(self, stamp_ns: int):
+        return topics.SPECTRAL_CLOUD.key, to_message(self.cloud, stamp_ns=stamp_ns, scan_id=self.scan_id)

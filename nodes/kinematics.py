@@ -1,0 +1,80 @@
+"""Kinematics: platform pose -> servo goals by IK (refusing unreachable poses), and present servo
+angles -> measured platform pose by FK.
+
+Nothing unreachable and nothing outside the tick window is ever published as a servo command: the
+refusal goes to `prospect/node/kinematics/event` with every failing leg named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.errors import KinematicsError
+from prospect_flow.kinematics.stewart import StewartGeometry, forward_kinematics, goal_ticks, inverse_kinematics
+from prospect_flow.messages import pb, set_repeated
+from prospect_flow.messages.geometry import from_pose, to_pose
+from prospect_flow.node import Node
+
+EVENTS = topics.NODE_EVENT.key_for("kinematics")
+
+
+@dataclass(frozen=True, slots=True)
+class Params:
+    rig: str = ""  # rig config TOML with a [stewart] table; empty: the published PROSPECT geometry
+
+
+def load_geometry(rig: str) -> StewartGeometry:
+    return StewartGeometry.from_toml(rig) if rig else StewartGeometry.prospect()
+
+
+class Kinematics(Node):
+    name = "kinematics"
+    inputs = (topics.STEWART_TARGET.key, topics.SERVO_STATE.key)
+    outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, EVENTS)
+    Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        self.geometry = load_geometry(self.params.rig)
+        self.commands = 0
+        self.last_pose: tuple[np.ndarray, np.ndarray] | None = None
+
+    def on_message(self, topic, msg):
+        if topic == topics.STEWART_TARGET.key:
+            return [self._command(msg)]
+        return [self._measured(msg)]
+
+    def _command(self, target: pb.StewartPose):
+        translation, rotation = from_pose(target.pose)
+        try:
+            result = inverse_kinematics(translation, rotation, self.geometry)
+            ticks = goal_ticks(result, self.geometry)
+        except KinematicsError as e:
+            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"refused platform pose: {e}", source=self.name)
+            event.header.CopyFrom(target.header)
+            return EVENTS, event
+        self.commands += 1
+        cmd = pb.ServoCommand(command_id=self.commands)
+        cmd.header.CopyFrom(target.header)
+        set_repeated(cmd.goal_rad, result.angles)
+        set_repeated(cmd.goal_ticks, ticks)
+        cmd.pose.CopyFrom(target)
+        self.last_pose = (translation, rotation)
+        return topics.SERVO_COMMAND.key, cmd
+
+    def _measured(self, state: pb.ServoState):
+        angles = self.geometry.servos.to_angles(np.asarray(state.present_ticks, dtype=np.int64))
+        try:
+            translation, rotation = forward_kinematics(angles, self.geometry, guess=self.last_pose)
+        except KinematicsError as e:
+            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"no platform pose for the present angles: {e}",
+                                 source=self.name)
+            event.header.CopyFrom(state.header)
+            return EVENTS, event
+        out = pb.StewartPose()
+        out.header.CopyFrom(state.header)
+        to_pose(translation, rotation, out=out.pose)
+        return topics.STEWART_MEASURED.key, out

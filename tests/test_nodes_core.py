@@ -1,0 +1,126 @@
+"""Kinematics, planner and annotator nodes on the in-process bus."""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from prospect_flow import topics
+from prospect_flow.bus import InProcessBus
+from prospect_flow.kinematics.stewart import StewartGeometry, inverse_kinematics, neutral_pose
+from prospect_flow.messages import from_ndarray, pb, repeated_array
+from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
+from prospect_flow.node import NodeHost, load_node
+
+
+def _collect(bus, *patterns):
+    got = []
+    for p in patterns:
+        bus.subscribe(p, lambda e: got.append((e.topic, e.decode())))
+    return got
+
+
+def _target(t, r, acq=1):
+    msg = pb.StewartPose()
+    msg.header.acquisition_id = acq
+    to_pose(t, r, out=msg.pose)
+    return msg
+
+
+def test_kinematics_commands_reachable_poses_and_refuses_the_rest():
+    bus = InProcessBus()
+    NodeHost(load_node("kinematics"), bus)
+    got = _collect(bus, topics.SERVO_COMMAND.key, "prospect/node/kinematics/event")
+    t, r = neutral_pose()
+    bus.publish(topics.STEWART_TARGET.key, _target(t, r, acq=1))
+    bus.publish(topics.STEWART_TARGET.key, _target(t + [0, 0, 0.08], r, acq=2))  # far out of reach
+    bus.run_until_idle()
+    (topic1, cmd), (topic2, event) = got
+    assert topic1 == topics.SERVO_COMMAND.key and cmd.header.acquisition_id == 1 and cmd.command_id == 1
+    expected = inverse_kinematics(t, r).angles
+    assert np.allclose(repeated_array(cmd.goal_rad), expected)
+    assert list(cmd.goal_ticks) == StewartGeometry.prospect().servos.to_ticks(expected).tolist()
+    assert topic2 == "prospect/node/kinematics/event" and event.header.acquisition_id == 2
+    assert "leg" in event.reason and event.state == pb.SCAN_ERROR
+
+
+def test_kinematics_measures_the_platform_pose_from_present_ticks():
+    bus = InProcessBus()
+    NodeHost(load_node("kinematics"), bus)
+    got = _collect(bus, topics.STEWART_MEASURED.key)
+    g = StewartGeometry.prospect()
+    t = neutral_pose()[0] + [0.002, -0.001, 0.005]
+    r = Rotation.from_euler("xyz", [0.05, -0.03, 0.02]).as_matrix()
+    ticks = g.servos.to_ticks(inverse_kinematics(t, r).angles)
+    bus.publish(topics.SERVO_STATE.key, pb.ServoState(present_ticks=ticks.tolist()))
+    bus.run_until_idle()
+    (_, measured), = got
+    mt, mr = from_pose(measured.pose)
+    assert np.allclose(mt, t, atol=1.5e-3)  # one tick of quantisation per servo
+    assert np.allclose(mr, r, atol=2e-2)
+
+
+def _scene(rng):
+    table = np.column_stack([rng.uniform(-0.3, 0.3, 20000), rng.uniform(-0.3, 0.3, 20000), np.zeros(20000)])
+    d = rng.normal(size=(8000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ball = d * 0.06 + [0.0, 0.0, 0.06]
+    ball = ball[ball[:, 2] > 0.005]
+    return np.vstack([table, ball])
+
+
+def test_planner_publishes_object_cloud_and_plan_in_the_cloud_pose_frame():
+    rng = np.random.default_rng(1)
+    pts = _scene(rng)
+    camera_t = np.array([0.4, 0.0, 0.5])
+    camera_r = Rotation.from_euler("y", 0.3).as_matrix()
+    in_camera = (pts - camera_t) @ camera_r  # the same points as the camera sees them
+    msg = point_cloud(in_camera, stamp_ns=5, frame_id="base")
+    to_pose(camera_t, camera_r, out=msg.pose)
+    bus = InProcessBus()
+    NodeHost(load_node("planner"), bus, params=load_node("planner").Params(voxel_m=0.03))
+    got = _collect(bus, topics.OBJECT_CLOUD.key, topics.PLAN.key, "prospect/node/planner/event")
+    bus.publish(topics.CAMERA_POINTS.key, msg)
+    bus.run_until_idle()
+    assert [t for t, _ in got] == [topics.OBJECT_CLOUD.key, topics.PLAN.key]
+    plan = got[1][1]
+    feasible = [v for v in plan.viewpoints if v.feasible]
+    assert len(feasible) > 5
+    for vp in feasible:
+        tip, rot = from_pose(vp.probe_pose)
+        s = np.array([vp.surface_point.x, vp.surface_point.y, vp.surface_point.z])
+        assert np.isclose(np.linalg.norm(tip - s), 0.03, atol=1e-6)  # scan distance along the normal
+        assert np.allclose(tip + 0.03 * rot[:, 2], s, atol=1e-6)  # the probe looks at its point
+        assert s[2] > 0.0  # the table is gone: viewpoints are on the ball, in the base frame
+
+
+def test_annotator_joins_by_acquisition_id_in_any_order_and_publishes_the_cloud_at_the_end():
+    rng = np.random.default_rng(2)
+    grid = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 101), np.linspace(-0.05, 0.05, 101)), -1).reshape(-1, 2)
+    pts = np.column_stack([grid, np.zeros(len(grid))])
+    bus = InProcessBus()
+    NodeHost(load_node("annotator"), bus)
+    got = _collect(bus, topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key)
+    bus.publish(topics.OBJECT_CLOUD.key, point_cloud(pts, stamp_ns=0, frame_id="base"))
+    down = np.diag([1.0, -1.0, -1.0])  # probe z pointing at -z
+    for acq, x in ((1, -0.02), (2, 0.02)):
+        a = pb.Acquisition(tof_distance_m=[0.03, 0.03, 0.03], tof_status=[0, 0, 0])
+        a.header.acquisition_id = acq
+        to_pose([x, 0.0, 0.03], down, out=a.probe_pose)
+        s = pb.CalibratedSpectrum(reflectance=rng.random(8).tolist(), wavelengths_nm=np.linspace(500, 1100, 8).tolist())
+        s.header.acquisition_id = acq
+        first, second = ((topics.ACQUISITION.key, a), (topics.SPECTRUM_CALIBRATED.key, s))
+        if acq == 2:
+            first, second = second, first
+        bus.publish(*first)
+        bus.publish(*second)
+    bus.publish(topics.SCAN_EVENT.key, pb.ScanEvent(state=pb.SCAN_FINISHED))
+    bus.run_until_idle()
+    assoc = [m for t, m in got if t == topics.ASSOCIATION.key]
+    assert [a.header.acquisition_id for a in assoc] == [1, 2]
+    radius = 0.03 * np.tan(np.arcsin(0.5))  # the plane is 3 cm from the apex; the cone reaches 3.5 cm
+    for a, x in zip(assoc, (-0.02, 0.02), strict=True):
+        idx = from_ndarray(a.point_indices)
+        inside = np.flatnonzero(np.hypot(pts[:, 0] - x, pts[:, 1]) <= radius)
+        assert np.array_equal(idx, inside)  # the exact cone footprint on a flat grid
+    (cloud,) = [m for t, m in got if t == topics.SPECTRAL_CLOUD.key]
+    count = from_ndarray(cloud.observation_count)
+    assert count.sum() == sum(from_ndarray(a.point_indices).size for a in assoc)
