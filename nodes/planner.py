@@ -61,7 +61,11 @@ class Planner(Node):
             points = points[points[:, 2] >= p.crop_min_z_m]
             clean = preprocess(points, config=PreprocessConfig())
             obj = _voxel(clean.points, p.cloud_voxel_m)
-            config = PlanConfig(voxel_size_m=p.voxel_m, scan_distance_m=p.scan_distance_m, mode=PlanMode(p.mode))
+            # the arm point sits the platform's home height above the tip (kinematics.chain), where
+            # the paper's Algorithm 1 abstracts the Stewart platform as a 5 cm offset
+            home = PlanConfig().stewart_home_m
+            config = PlanConfig(voxel_size_m=p.voxel_m, scan_distance_m=p.scan_distance_m, mode=PlanMode(p.mode),
+                                arm_offset_m=home, stewart_home_m=home)
             plan = plan_viewpoints(obj, config=config)
         except (PlanningError, ValueError) as e:
             event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"planning failed: {e}", source=self.name)

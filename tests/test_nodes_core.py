@@ -124,3 +124,23 @@ def test_annotator_joins_by_acquisition_id_in_any_order_and_publishes_the_cloud_
     (cloud,) = [m for t, m in got if t == topics.SPECTRAL_CLOUD.key]
     count = from_ndarray(cloud.observation_count)
     assert count.sum() == sum(from_ndarray(a.point_indices).size for a in assoc)
+
+
+def test_planned_arm_and_stewart_poses_put_the_probe_on_the_planned_viewpoint():
+    """The chain arm -> Stewart -> tip reproduces every planned probe pose (the planner's frames
+    and the sequencer's agree)."""
+    from prospect_flow.kinematics.chain import probe_in_base
+
+    rng = np.random.default_rng(3)
+    msg = point_cloud(_scene(rng), stamp_ns=5, frame_id="base")
+    bus = InProcessBus()
+    NodeHost(load_node("planner"), bus, params=load_node("planner").Params(voxel_m=0.03))
+    got = _collect(bus, topics.PLAN.key)
+    bus.publish(topics.CAMERA_POINTS.key, msg)
+    bus.run_until_idle()
+    (_, plan), = got
+    for vp in (v for v in plan.viewpoints if v.feasible):
+        tip, rot = probe_in_base(*from_pose(vp.arm_pose), *from_pose(vp.stewart_pose))
+        want_tip, want_rot = from_pose(vp.probe_pose)
+        assert np.allclose(tip, want_tip, atol=1e-9)
+        assert np.allclose(rot[:, 2], want_rot[:, 2], atol=1e-9)
