@@ -39,6 +39,7 @@ CLOCK = Topic("prospect/clock", pb.Clock, "sim (or replayed) time")
 HEALTH = Topic("prospect/health/*", pb.Health, "per node/recorder counters, once a second")
 NODE_INFO = Topic("prospect/node/*/info", pb.NodeInfo, "node name, seed and params, once a second")
 SCAN_EVENT = Topic("prospect/scan/event", pb.ScanEvent, "scan state changes and errors (the sequencer)")
+SCAN_COMMAND = Topic("prospect/scan/command", pb.ScanEvent, "start (SCAN_STARTED) or abort (SCAN_ABORTED) a scan")
 NODE_EVENT = Topic("prospect/node/*/event", pb.ScanEvent, "errors a node reports about its inputs")
 SERVO_COMMAND = Topic("prospect/servo/command", pb.ServoCommand, "IK goals for the six servos")
 SERVO_STATE = Topic("prospect/servo/state", pb.ServoState, "present servo positions and errors")
@@ -66,7 +67,7 @@ ACQUISITION = Topic("prospect/acquisition", pb.Acquisition, "probe pose and ToF 
 ESTOP = Topic("prospect/estop", pb.EStop, "every actuator node stops within one cycle")
 
 CATALOGUE: tuple[Topic, ...] = (
-    CLOCK, HEALTH, NODE_INFO, NODE_EVENT, SCAN_EVENT, ESTOP, SERVO_COMMAND, SERVO_STATE, STEWART_TARGET,
+    CLOCK, HEALTH, NODE_INFO, NODE_EVENT, SCAN_COMMAND, SCAN_EVENT, ESTOP, SERVO_COMMAND, SERVO_STATE, STEWART_TARGET,
     STEWART_MEASURED, TOF_REQUEST, TOF_RANGES, LAMP_COMMAND, LAMP_STATE, SPECTRUM_REQUEST, SPECTRUM_RAW,
     SPECTRUM_REFERENCE, SPECTRUM_CALIBRATED, CAMERA_REQUEST, CAMERA_POINTS, OBJECT_CLOUD, PLAN, ARM_COMMAND,
     ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD,

@@ -1,0 +1,275 @@
+"""Sequencer: runs a scan, one acquisition cycle per viewpoint (DESIGN.md):
+
+references (dark: lamps off, fiber capped; white: lamps on, Spectralon) -> depth frame -> plan ->
+for each viewpoint: move arm -> platform pose (IK, refused if unreachable) -> lamps off -> ToF ->
+correct the pose to the target offset along the measured normal -> ToF again -> lamps on ->
+integrate a raw spectrum -> publish the acquisition (measured probe pose + ToF) for the annotator.
+
+Written as a coroutine: each step yields the requests to publish and what reply it waits for; the
+node feeds replies in and turns a missed deadline (on its clock) into a skipped viewpoint with a
+reason. Every path out of a viewpoint, and out of the scan, leaves the lamps off.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.clock import NS_PER_S
+from prospect_flow.errors import KinematicsError
+from prospect_flow.kinematics.chain import probe_in_base
+from prospect_flow.kinematics.rotations import Pose
+from prospect_flow.kinematics.tof import match_surface
+from prospect_flow.messages import pb
+from prospect_flow.messages.geometry import from_pose, to_pose
+from prospect_flow.node import Node
+
+KINEMATICS_EVENTS = topics.NODE_EVENT.key_for("kinematics")
+PLANNER_EVENTS = topics.NODE_EVENT.key_for("planner")
+
+
+@dataclass(frozen=True, slots=True)
+class Params:
+    scan_id: str = "scan"
+    integration_time_us: int = 20_000
+    references: int = 10  # captures per dark/white reference (paper: median of 10)
+    target_offset_m: float = 0.03  # fiber tip to surface along the normal (paper: 3 cm)
+    corrections: int = 1  # ToF normal-matching iterations per viewpoint
+    timeout_s: float = 30.0  # per step, on the sim/wall clock
+    max_viewpoints: int = 0  # 0: every feasible viewpoint of the plan
+    epsilon_m: float = 0.005  # recorded with the acquisition: cone depth = max ToF + epsilon
+
+
+class StepFailed(Exception):
+    """A step of one viewpoint failed: the viewpoint is skipped with this reason."""
+
+
+@dataclass
+class Step:
+    """Publish `outputs`, then wait until `accept` has taken `count` replies (or none to wait for)."""
+
+    outputs: list = field(default_factory=list)
+    accept: Callable[[str, object], bool] | None = None
+    count: int = 1
+    what: str = ""
+    replies: list = field(default_factory=list)
+
+
+class Sequencer(Node):
+    name = "sequencer"
+    inputs = (
+        topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
+        topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
+        KINEMATICS_EVENTS, PLANNER_EVENTS,
+    )
+    outputs = (
+        topics.SCAN_EVENT.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
+        topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key, topics.CAMERA_REQUEST.key, topics.ACQUISITION.key,
+    )
+    Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        self.script: Generator[Step, list, None] | None = None
+        self.step: Step | None = None
+        self.deadline_ns = 0
+        self.next_id = 0
+        self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
+        self.reasons: list[str] = []
+
+    # -- the node ------------------------------------------------------------------------------
+    def on_message(self, topic, msg):
+        if topic == topics.SCAN_COMMAND.key:
+            if msg.state == pb.SCAN_STARTED and self.script is None:
+                self.script, self.step = self._scan(), None
+                return self._advance(None)
+            if msg.state == pb.SCAN_ABORTED and self.script is not None:
+                return self._throw(StepFailed(f"aborted: {msg.reason or 'operator'}"), abort=True)
+            return []
+        if self.step is None:
+            return []
+        if self.step.accept is not None and self.step.accept(topic, msg):
+            self.step.replies.append((topic, msg))
+            if len(self.step.replies) >= self.step.count:
+                return self._advance(self.step.replies)
+            return []
+        if self.ctx.clock.now_ns() > self.deadline_ns:
+            return self._throw(StepFailed(f"timed out after {self.params.timeout_s:g} s waiting for {self.step.what}"))
+        return []
+
+    def _advance(self, replies, *, error: Exception | None = None):
+        """Run the script to its next wait, publishing what each step asks for."""
+        out = []
+        while self.script is not None:
+            try:
+                if error is not None:
+                    step, error = self.script.throw(error), None
+                elif self.step is None:
+                    step = next(self.script)
+                else:
+                    step = self.script.send(replies)
+            except StopIteration:
+                self.script, self.step = None, None
+                break
+            except (StepFailed, _Abort) as e:  # the script could not even clean up: end the scan here
+                self.script, self.step = None, None
+                out.append(self._event(pb.SCAN_ABORTED, str(e)))
+                break
+            self.step = step
+            out.extend(step.outputs)
+            if step.accept is not None:
+                self.deadline_ns = self.ctx.clock.now_ns() + int(self.params.timeout_s * NS_PER_S)
+                break
+            replies = []
+        return out
+
+    def _throw(self, error: Exception, *, abort: bool = False):
+        return self._advance([], error=_Abort(str(error)) if abort else error)
+
+    # -- messages ------------------------------------------------------------------------------
+    def _id(self) -> int:
+        self.next_id += 1
+        return self.next_id
+
+    def _header(self, viewpoint: int | None = None, acquisition: int = 0) -> pb.Header:
+        h = pb.Header(stamp_ns=self.ctx.clock.now_ns(), scan_id=self.params.scan_id, acquisition_id=acquisition)
+        if viewpoint is not None:
+            h.viewpoint_index = viewpoint
+        return h
+
+    def _event(self, state: int, reason: str = "", viewpoint: int | None = None):
+        event = pb.ScanEvent(state=state, reason=reason, source=self.name)
+        event.header.CopyFrom(self._header(viewpoint))
+        return topics.SCAN_EVENT.key, event
+
+    def _lamps(self, on: bool, header: pb.Header) -> Step:
+        cmd = pb.LampCommand(command_id=self._id(), on=on)
+        cmd.header.CopyFrom(header)
+        return Step([(topics.LAMP_COMMAND.key, cmd)],
+                    lambda t, m: t == topics.LAMP_STATE.key and m.command_id == cmd.command_id,
+                    what=f"lamps {'on' if on else 'off'}")
+
+    def _capture(self, kind: int, count: int, header: pb.Header) -> Step:
+        req = pb.CaptureRequest(request_id=self._id(), kind=kind, count=count,
+                                integration_time_us=self.params.integration_time_us)
+        req.header.CopyFrom(header)
+        return Step([(topics.SPECTRUM_REQUEST.key, req)],
+                    lambda t, m: t == topics.SPECTRUM_RAW.key and m.request_id == req.request_id,
+                    count=count, what=f"{count} {pb.SpectrumKind.Name(kind).lower()} spectra")
+
+    def _tof(self, header: pb.Header) -> Step:
+        req = pb.ToFRequest(request_id=self._id())
+        req.header.CopyFrom(header)
+        return Step([(topics.TOF_REQUEST.key, req)],
+                    lambda t, m: t == topics.TOF_RANGES.key and m.request_id == req.request_id, what="ToF ranges")
+
+    def _platform(self, translation, rotation, header: pb.Header) -> Step:
+        """Command a platform pose; wait for the servos to settle and the measured pose (or a refusal)."""
+        target = pb.StewartPose()
+        target.header.CopyFrom(header)
+        to_pose(translation, rotation, out=target.pose)
+        acq = header.acquisition_id
+        seen: dict[str, object] = {}
+
+        def accept(t, m) -> bool:
+            if m.header.acquisition_id != acq:
+                return False
+            if t == KINEMATICS_EVENTS:
+                seen["refused"] = m
+                return True
+            if t == topics.STEWART_MEASURED.key and "refused" not in seen:
+                return True
+            return False
+
+        return Step([(topics.STEWART_TARGET.key, target)], accept, what="platform pose")
+
+    # -- the scan ------------------------------------------------------------------------------
+    def _scan(self) -> Generator[Step, list, None]:
+        p = self.params
+        try:
+            yield Step([self._event(pb.SCAN_STARTED)])
+            yield Step([self._event(pb.SCAN_REFERENCES)])
+            header = self._header()
+            yield self._lamps(False, header)
+            yield self._capture(pb.SPECTRUM_DARK, p.references, header)
+            yield self._lamps(True, header)
+            yield self._capture(pb.SPECTRUM_WHITE, p.references, header)
+            yield self._lamps(False, header)
+            yield Step([self._event(pb.SCAN_PLANNING)])
+            req = pb.CameraRequest(request_id=self._id())
+            req.header.CopyFrom(self._header())
+            (topic, plan), = yield Step([(topics.CAMERA_REQUEST.key, req)],
+                                        lambda t, m: t in (topics.PLAN.key, PLANNER_EVENTS), what="the plan")
+            if topic == PLANNER_EVENTS:
+                raise _Abort(plan.reason)
+            feasible = [vp for vp in plan.viewpoints if vp.feasible]
+            if p.max_viewpoints:
+                feasible = feasible[: p.max_viewpoints]
+            self.summary["planned"] = len(feasible)
+            yield Step([self._event(pb.SCAN_ACQUIRING, f"{len(feasible)} viewpoints")])
+            for vp in feasible:
+                try:
+                    yield from self._viewpoint(vp)
+                except StepFailed as e:
+                    self.summary["skipped"] += 1
+                    self.reasons.append(str(e))
+                    yield self._lamps(False, self._header(vp.index))
+                    yield Step([self._event(pb.SCAN_VIEWPOINT_SKIPPED, str(e), vp.index)])
+            yield self._lamps(False, self._header())
+            done = self.summary
+            yield Step([self._event(pb.SCAN_FINISHED, f"{done['done']} done, {done['skipped']} skipped")])
+        except (_Abort, StepFailed) as e:
+            yield Step([self._event(pb.SCAN_ABORTED, str(e))])
+            yield self._lamps(False, self._header())
+
+    def _viewpoint(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
+        p = self.params
+        acq = self._id()
+        header = self._header(vp.index, acq)
+        cmd = pb.ArmCommand(command_id=self._id())
+        cmd.header.CopyFrom(header)
+        cmd.target.CopyFrom(vp.arm_pose)
+        (_, arm), = yield Step([(topics.ARM_COMMAND.key, cmd)],
+                               lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
+                               what="the arm")
+        if not arm.reached:
+            raise StepFailed(f"arm: {arm.error or 'target not reached'}")
+        measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
+        yield self._lamps(False, header)
+        (_, tof), = yield self._tof(header)
+        for _ in range(p.corrections):
+            try:
+                corrected = match_surface(Pose(*measured), np.asarray(tof.distance_m), p.target_offset_m,
+                                          status=np.asarray(tof.status))
+            except KinematicsError as e:
+                raise StepFailed(f"ToF: {e}") from None
+            measured = yield from self._settle(corrected.translation, corrected.rotation, header)
+            (_, tof), = yield self._tof(header)
+        if tof.lamps_on:
+            raise StepFailed("ToF ranged with lamps on")
+        yield self._lamps(True, header)
+        (_, raw), = yield self._capture(pb.SPECTRUM_SAMPLE, 1, header)
+        yield self._lamps(False, header)
+        tip, rotation = probe_in_base(*from_pose(arm.pose), *measured)
+        acquisition = pb.Acquisition(tof_distance_m=list(tof.distance_m), tof_status=list(tof.status))
+        acquisition.header.CopyFrom(header)
+        valid = [d for d, s in zip(tof.distance_m, tof.status, strict=False) if s == pb.TOF_VALID]
+        acquisition.depth_m = (max(valid) if valid else 0.0) + p.epsilon_m
+        to_pose(tip, rotation, out=acquisition.probe_pose)
+        acquisition.arm_pose.CopyFrom(arm.pose)
+        to_pose(*measured, out=acquisition.stewart_pose)
+        self.summary["done"] += 1
+        yield Step([(topics.ACQUISITION.key, acquisition), self._event(pb.SCAN_VIEWPOINT_DONE, "", vp.index)])
+
+    def _settle(self, translation, rotation, header: pb.Header):
+        (topic, reply), = yield self._platform(translation, rotation, header)
+        if topic == KINEMATICS_EVENTS:
+            raise StepFailed(reply.reason)
+        return from_pose(reply.pose)
+
+
+class _Abort(Exception):
+    """The scan cannot go on: lamps off, SCAN_ABORTED."""
