@@ -147,6 +147,17 @@ def cmd_demo(args) -> int:
     return 0 if res.deterministic else 3
 
 
+def cmd_check(args) -> int:
+    from prospect_flow.recording.check import check
+
+    violations, looked = check(args.file)
+    for v in violations:
+        print(f"prospect: check: {v}", file=sys.stderr)
+    rules = ", ".join(f"{rule} {n}" for rule, n in sorted(looked.items()))
+    print(f"{'FAILED' if violations else 'ok'}: {len(violations)} violation(s); checked {rules}")
+    return 1 if violations else 0
+
+
 def cmd_view(args) -> int:
     from prospect_flow.viz.rerun_view import build_view
 
@@ -202,6 +213,10 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _zenoh_args(n)
     n.set_defaults(func=cmd_node)
+
+    c = sub.add_parser("check", help="verify a scan log's invariants")
+    c.add_argument("file", type=Path, metavar="FILE.mcap")
+    c.set_defaults(func=cmd_check)
 
     v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
     v.add_argument("file", type=Path, metavar="FILE.mcap")

@@ -1,0 +1,146 @@
+"""Device handlers: bind one backend (a driver or a sim device, see drivers/protocols.py) to its
+request and reply topics. Device nodes compose them; the sim node composes all five on one rig.
+
+Every reply copies the request's header (scan, viewpoint, acquisition ids) and is stamped with the
+device's clock (sim time in the sim, wall time on hardware) when the sample was taken. A device
+fault becomes a reply that says so, or an event; an e-stop refuses every actuator command.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from prospect_flow import topics
+from prospect_flow.clock import Clock
+from prospect_flow.drivers.protocols import Arm, DepthCamera, ServoBus, Spectrometer, ToFLampBoard
+from prospect_flow.errors import DriverError, KinematicsError
+from prospect_flow.messages import pb, set_repeated
+from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
+
+Reply = tuple[str, object]
+
+
+def _stamped(msg, request_header: pb.Header, clock: Clock):
+    msg.header.CopyFrom(request_header)
+    msg.header.stamp_ns = clock.now_ns()
+    return msg
+
+
+class EStop:
+    """Shared e-stop state: engaged by any EStop(engaged=True) until released."""
+
+    def __init__(self) -> None:
+        self.engaged = False
+        self.reason = ""
+
+    def on_estop(self, msg: pb.EStop) -> list[Reply]:
+        self.engaged, self.reason = msg.engaged, msg.reason
+        return []
+
+
+class ServoHandler:
+    def __init__(self, backend: ServoBus, clock: Clock, estop: EStop, *, to_angles: Callable | None = None) -> None:
+        self.backend, self.clock, self.estop = backend, clock, estop
+        self.to_angles = to_angles
+
+    def on_command(self, cmd: pb.ServoCommand) -> list[Reply]:
+        if self.estop.engaged:
+            return [self._event(cmd.header, f"servo command {cmd.command_id} refused: e-stop ({self.estop.reason})")]
+        try:
+            self.backend.write_goal_ticks(np.asarray(cmd.goal_ticks, dtype=np.int64))
+            return [self._state(cmd.header, cmd.command_id)]
+        except (DriverError, KinematicsError) as e:
+            return [self._event(cmd.header, f"servo command {cmd.command_id} failed: {e}")]
+
+    def _state(self, header: pb.Header, command_id: int) -> Reply:
+        ticks = self.backend.read_present_ticks()
+        state = _stamped(pb.ServoState(command_id=command_id, torque_enabled=True), header, self.clock)
+        set_repeated(state.present_ticks, ticks)
+        if self.to_angles is not None:
+            set_repeated(state.present_rad, self.to_angles(ticks))
+        set_repeated(state.hardware_error, self.backend.read_hardware_errors())
+        return topics.SERVO_STATE.key, state
+
+    def _event(self, header: pb.Header, reason: str) -> Reply:
+        event = _stamped(pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source="servo"), header, self.clock)
+        return topics.NODE_EVENT.key_for("servo"), event
+
+
+class ToFLampHandler:
+    def __init__(self, backend: ToFLampBoard, clock: Clock, estop: EStop) -> None:
+        self.backend, self.clock, self.estop = backend, clock, estop
+        self.last_lamp_command = 0
+
+    def on_lamp(self, cmd: pb.LampCommand) -> list[Reply]:
+        on = cmd.on and not self.estop.engaged  # an e-stop only ever turns the lamps off
+        self.backend.set_lamps(on)
+        self.last_lamp_command = cmd.command_id
+        state = _stamped(pb.LampState(command_id=cmd.command_id, on=self.backend.lamps_on), cmd.header, self.clock)
+        state.output_fraction = 1.0 if state.on else 0.0
+        return [(topics.LAMP_STATE.key, state)]
+
+    def on_request(self, req: pb.ToFRequest) -> list[Reply]:
+        reading = self.backend.read_ranges()
+        msg = pb.ToFRanges(sequence=reading.sequence, lamps_on=reading.lamps_on, request_id=req.request_id)
+        msg.header.CopyFrom(req.header)
+        msg.header.stamp_ns = reading.stamp_ns
+        set_repeated(msg.distance_m, reading.distance_m)
+        msg.status.extend(int(s) for s in reading.status)
+        return [(topics.TOF_RANGES.key, msg)]
+
+
+class SpectrometerHandler:
+    def __init__(self, backend: Spectrometer, clock: Clock, *, place_reference: Callable[[int], None] | None = None):
+        self.backend, self.clock = backend, clock
+        self.place_reference = place_reference  # the sim caps the fiber / shows the Spectralon tile
+
+    def on_request(self, req: pb.CaptureRequest) -> list[Reply]:
+        if req.integration_time_us and req.integration_time_us != self.backend.integration_time_us:
+            self.backend.set_integration_time_us(req.integration_time_us)
+        if self.place_reference is not None:
+            self.place_reference(req.kind)
+        wavelengths = self.backend.wavelengths_nm
+        out = []
+        for i, counts in enumerate(self.backend.capture(max(int(req.count), 1))):
+            raw = pb.RawSpectrum(kind=req.kind, integration_time_us=self.backend.integration_time_us,
+                                 max_count=float(self.backend.max_count), capture_index=i,
+                                 request_id=req.request_id)
+            _stamped(raw, req.header, self.clock)
+            set_repeated(raw.counts, counts)
+            set_repeated(raw.wavelengths_nm, wavelengths)
+            out.append((topics.SPECTRUM_RAW.key, raw))
+        if self.place_reference is not None:
+            self.place_reference(pb.SPECTRUM_SAMPLE)
+        return out
+
+
+class ArmHandler:
+    def __init__(self, backend: Arm, clock: Clock, estop: EStop) -> None:
+        self.backend, self.clock, self.estop = backend, clock, estop
+
+    def on_command(self, cmd: pb.ArmCommand) -> list[Reply]:
+        state = pb.ArmState(command_id=cmd.command_id)
+        if self.estop.engaged:
+            state.error = f"e-stop ({self.estop.reason})"
+        else:
+            try:
+                self.backend.move_tool(*from_pose(cmd.target))
+                state.reached = True
+            except (DriverError, KinematicsError) as e:
+                state.error = str(e)
+        to_pose(*self.backend.tool_pose(), out=state.pose)
+        return [(topics.ARM_STATE.key, _stamped(state, cmd.header, self.clock))]
+
+
+class CameraHandler:
+    def __init__(self, backend: DepthCamera, clock: Clock, *, pose: Callable[[], tuple[np.ndarray, np.ndarray]],
+                 frame_id: str = "base") -> None:
+        self.backend, self.clock, self.pose, self.frame_id = backend, clock, pose, frame_id
+
+    def on_request(self, req: pb.CameraRequest) -> list[Reply]:
+        points = self.backend.capture()
+        msg = point_cloud(points, stamp_ns=self.clock.now_ns(), frame_id=self.frame_id)
+        to_pose(*self.pose(), out=msg.pose)  # the camera in the arm base frame: the cloud's origin
+        return [(topics.CAMERA_POINTS.key, msg)]
