@@ -10,7 +10,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from prospect_flow import topics
@@ -101,6 +101,105 @@ def sync(bus, name: str = "recorder", *, timeout_s: float = 5.0) -> pb.Health:
 
 
 @dataclass(frozen=True, slots=True)
+class NodeLaunch:
+    name: str
+    params: Mapping[str, str] = field(default_factory=dict)
+
+
+class InProcessGroup:
+    """The recorder and the nodes on one deterministic in-process bus (`--in-process`)."""
+
+    def __init__(self, recording: Path, nodes: list[NodeLaunch], *, seed: int) -> None:
+        self.bus = InProcessBus()
+        self.recorder = Recorder(self.bus, RecordConfig(recording))
+        self.hosts = []
+        for launch in nodes:
+            cls = load_node(launch.name)
+            host = NodeHost(cls, self.bus, seed=seed, params=parse_params(cls.Params, launch.params, node=launch.name))
+            self.hosts.append(host)
+            self.bus.publish(topics.NODE_INFO.key_for(launch.name), host.info(0))
+
+    def __enter__(self) -> InProcessGroup:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for h in self.hosts:
+            h.close()
+        self.recorder.close()
+
+    def pump(self) -> None:
+        self.bus.run_until_idle()
+
+    def counts(self) -> dict[str, int]:
+        return dict(self.recorder.writer.counts)
+
+
+class ProcessGroup:
+    """The recorder and each node in its own process over Zenoh on loopback, on a private rendezvous
+    port; this process joins as a peer to drive and watch them. Closing stops every child with
+    SIGINT (they close their files and sessions) and fails if any did not exit cleanly."""
+
+    def __init__(self, recording: Path, nodes: list[NodeLaunch], *, seed: int, log=print, ready_s: float = 60) -> None:
+        self.port = free_port()
+        os.environ[PORT_ENV] = str(self.port)
+        env = {**os.environ}
+        self.bus = ZenohBus(ZenohConfig())  # takes the rendezvous port: the others join it
+        self.procs: list[subprocess.Popen] = [_spawn(["record", str(recording)], env)]
+        try:
+            for launch in nodes:
+                sets = [a for k, v in launch.params.items() for a in ("--set", f"{k}={v}")]
+                self.procs.append(_spawn(["node", launch.name, "--seed", str(seed), *sets], env))
+            self.bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", len(self.procs), timeout_s=ready_s)
+            deadline = time.monotonic() + ready_s
+            wanted = [topics.NODE_INFO.key_for(n.name) for n in nodes]
+            while not all(self.counts().get(k, 0) for k in wanted):  # every node -> recorder path works
+                if time.monotonic() > deadline:
+                    raise ProspectError("the recorder never heard from every node (are they connected?)")
+                self._exited()
+                time.sleep(0.05)
+        except BaseException:
+            self.close()
+            raise
+        log(f"recorder and {len(nodes)} nodes up on tcp/127.0.0.1:{self.port}")
+
+    def _exited(self) -> None:
+        dead = [p for p in self.procs if p.poll() is not None]
+        if dead:
+            raise ProspectError(f"{' '.join(dead[0].args[3:5])} exited with code {dead[0].returncode}")
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close(check=exc[0] is None)
+
+    def pump(self) -> None:
+        self._exited()
+
+    def counts(self) -> dict[str, int]:
+        return dict(sync(self.bus).topic_counts)
+
+    def close(self, *, check: bool = False) -> None:
+        # nodes first, the recorder last, so it writes what they said on the way out
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        self.bus.close()
+        codes = [p.returncode for p in self.procs]
+        if check and any(codes):
+            raise ProspectError(f"processes exited with {codes} (recorder first)")
+
+
+def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", *args], env=env, stdin=subprocess.DEVNULL)
+
+
+@dataclass(frozen=True, slots=True)
 class DemoResult:
     recording: Path
     replayed: Path
@@ -120,28 +219,18 @@ def run_demo(out: Path, *, seed: int = 0, samples: int = 40, in_process: bool = 
 
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "demo.mcap"
-    overrides = {"samples": str(samples)}
-    step_ns = 10_000_000
-    if in_process:
-        bus = InProcessBus()
-        recorder = Recorder(bus, RecordConfig(recording))
-        hosts = [
-            NodeHost(load_node("demo_spectrometer"), bus, seed=seed,
-                     params=parse_params(load_node("demo_spectrometer").Params, overrides, node="demo_spectrometer")),
-            NodeHost(load_node("calibrator"), bus, seed=seed),
-        ]
-        for h in hosts:
-            bus.publish(topics.NODE_INFO.key_for(h.node_cls.name), h.info(0))
-        t = 0
-        while recorder.writer.counts[topics.SPECTRUM_CALIBRATED.key] < samples:
-            _tick(bus, t)
-            bus.run_until_idle()
-            t += step_ns
-            if t > 3600 * 10**9:
-                raise ProspectError("demo did not finish within an hour of sim time")
-        recorder.close()
-    else:
-        _run_demo_processes(recording, seed=seed, overrides=overrides, samples=samples, step_ns=step_ns, log=log)
+    nodes = [NodeLaunch("demo_spectrometer", {"samples": str(samples)}), NodeLaunch("calibrator")]
+    group = InProcessGroup(recording, nodes, seed=seed) if in_process else ProcessGroup(recording, nodes, seed=seed,
+                                                                                        log=log)
+    with group:
+        t, deadline = 0, time.monotonic() + 120
+        while group.counts().get(topics.SPECTRUM_CALIBRATED.key, 0) < samples:
+            for _ in range(20):
+                _tick(group.bus, t)
+                t += 10_000_000
+            group.pump()
+            if time.monotonic() > deadline:
+                raise ProspectError("demo did not produce its calibrated spectra within 120 s")
     with RecordingReader(recording) as reader:
         s = reader.summary
         counts = dict(sorted((s.channels[c].topic, n) for c, n in s.statistics.channel_message_counts.items()))
@@ -156,49 +245,3 @@ def run_demo(out: Path, *, seed: int = 0, samples: int = 40, in_process: bool = 
     deterministic = replayed.read_bytes() == again.read_bytes()
     again.unlink()
     return DemoResult(recording, replayed, counts, sum(compared.values()), deterministic)
-
-
-def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", *args], env=env, stdin=subprocess.DEVNULL)
-
-
-def _run_demo_processes(recording: Path, *, seed: int, overrides, samples: int, step_ns: int, log) -> None:
-    port = free_port()
-    env = {**os.environ, PORT_ENV: str(port)}
-    os.environ[PORT_ENV] = str(port)
-    sets = [a for k, v in overrides.items() for a in ("--set", f"{k}={v}")]
-    with ZenohBus(ZenohConfig()) as bus:  # takes the rendezvous port: the others join it
-        procs = [
-            _spawn(["record", str(recording)], env),
-            _spawn(["node", "demo_spectrometer", "--seed", str(seed), *sets], env),
-            _spawn(["node", "calibrator", "--seed", str(seed)], env),
-        ]
-        try:
-            bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", 3, timeout_s=30)
-            deadline = time.monotonic() + 30
-            wanted = [topics.NODE_INFO.key_for(n) for n in ("demo_spectrometer", "calibrator")]
-            while not all(sync(bus).topic_counts.get(k, 0) for k in wanted):
-                if time.monotonic() > deadline:
-                    raise ProspectError("the recorder never heard from the nodes (are they connected?)")
-                time.sleep(0.05)
-            log(f"demo: recorder and 2 nodes up on tcp/127.0.0.1:{port}")
-            t, deadline = 0, time.monotonic() + 60
-            while True:
-                for _ in range(20):
-                    _tick(bus, t)
-                    t += step_ns
-                if sync(bus).topic_counts.get(topics.SPECTRUM_CALIBRATED.key, 0) >= samples:
-                    break
-                if time.monotonic() > deadline:
-                    raise ProspectError("demo did not produce its calibrated spectra within 60 s")
-        finally:
-            for p in procs:
-                p.send_signal(signal.SIGINT)
-            for p in procs:
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        codes = [p.returncode for p in procs]
-        if any(codes):
-            raise ProspectError(f"demo processes exited with {codes}")
