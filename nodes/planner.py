@@ -12,6 +12,7 @@ import numpy as np
 
 from prospect_flow import topics
 from prospect_flow.errors import PlanningError
+from prospect_flow.kinematics.chain import tool_rotation
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import cloud_points_in_frame, point_cloud, to_pose
 from prospect_flow.node import Node
@@ -89,7 +90,7 @@ class Planner(Node):
             n = plan.normals[i]
             vp.normal.x, vp.normal.y, vp.normal.z = (float(v) for v in n)
             to_pose(plan.tips[i], probe_rotation(plan.probe_axes[i]), out=vp.probe_pose)
-            to_pose(plan.arm_positions_m[i], plan.arm_rotations[i], out=vp.arm_pose)
+            to_pose(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i]), out=vp.arm_pose)  # tool frame
             to_pose(plan.stewart_translations_m[i], plan.stewart_rotations[i], out=vp.stewart_pose)
         for d in plan.dropped:
             vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, reason=str(d.detail or d.reason.value))
