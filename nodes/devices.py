@@ -41,15 +41,26 @@ class EStop:
 
 
 class ServoHandler:
-    def __init__(self, backend: ServoBus, clock: Clock, estop: EStop, *, to_angles: Callable | None = None) -> None:
+    def __init__(
+        self,
+        backend: ServoBus,
+        clock: Clock,
+        estop: EStop,
+        *,
+        to_angles: Callable | None = None,
+        settle: Callable[[], None] | None = None,
+    ) -> None:
         self.backend, self.clock, self.estop = backend, clock, estop
         self.to_angles = to_angles
+        self.settle = settle  # waits until the move is over; the state reply is the settled one
 
     def on_command(self, cmd: pb.ServoCommand) -> list[Reply]:
         if self.estop.engaged:
             return [self._event(cmd.header, f"servo command {cmd.command_id} refused: e-stop ({self.estop.reason})")]
         try:
             self.backend.write_goal_ticks(np.asarray(cmd.goal_ticks, dtype=np.int64))
+            if self.settle is not None:
+                self.settle()
             return [self._state(cmd.header, cmd.command_id)]
         except (DriverError, KinematicsError) as e:
             return [self._event(cmd.header, f"servo command {cmd.command_id} failed: {e}")]

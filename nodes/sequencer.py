@@ -175,7 +175,7 @@ class Sequencer(Node):
         seen: dict[str, object] = {}
 
         def accept(t, m) -> bool:
-            if m.header.acquisition_id != acq:
+            if t not in (KINEMATICS_EVENTS, topics.STEWART_MEASURED.key) or m.header.acquisition_id != acq:
                 return False
             if t == KINEMATICS_EVENTS:
                 seen["refused"] = m
@@ -240,13 +240,21 @@ class Sequencer(Node):
         measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
         yield self._lamps(False, header)
         (_, tof), = yield self._tof(header)
+        notes = []
         for _ in range(p.corrections):
             try:
                 corrected = match_surface(Pose(*measured), np.asarray(tof.distance_m), p.target_offset_m,
                                           status=np.asarray(tof.status))
             except KinematicsError as e:
-                raise StepFailed(f"ToF: {e}") from None
-            measured = yield from self._settle(corrected.translation, corrected.rotation, header)
+                if not any(s == pb.TOF_VALID for s in tof.status):
+                    raise StepFailed(f"ToF: {e}") from None
+                notes.append(f"no normal correction ({e})")  # some range is valid: acquire at the planned pose
+                break
+            (topic, reply), = yield self._platform(corrected.translation, corrected.rotation, header)
+            if topic == KINEMATICS_EVENTS:  # the corrected pose is out of reach: acquire at the planned one
+                notes.append(f"normal correction refused ({reply.reason.split(':')[0]})")
+                break
+            measured = from_pose(reply.pose)
             (_, tof), = yield self._tof(header)
         if tof.lamps_on:
             raise StepFailed("ToF ranged with lamps on")
@@ -262,7 +270,8 @@ class Sequencer(Node):
         acquisition.arm_pose.CopyFrom(arm.pose)
         to_pose(*measured, out=acquisition.stewart_pose)
         self.summary["done"] += 1
-        yield Step([(topics.ACQUISITION.key, acquisition), self._event(pb.SCAN_VIEWPOINT_DONE, "", vp.index)])
+        done = self._event(pb.SCAN_VIEWPOINT_DONE, "; ".join(notes), vp.index)
+        yield Step([(topics.ACQUISITION.key, acquisition), done])
 
     def _settle(self, translation, rotation, header: pb.Header):
         (topic, reply), = yield self._platform(translation, rotation, header)

@@ -1,0 +1,67 @@
+"""The simulated rig as one node: one world (prospect_flow.sim.SimRig) behind every device topic.
+
+On hardware each device is its own node; in simulation the devices share one world (the arm pose
+changes what the ToF sensors and the spectrometer see), so one process hosts them all, with the
+same topics and the same handlers (nodes/devices.py) as the hardware nodes. The rig owns the sim
+clock: every device call advances it, and the node publishes it after every reply.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from nodes.devices import ArmHandler, CameraHandler, EStop, ServoHandler, SpectrometerHandler, ToFLampHandler
+from prospect_flow import topics
+from prospect_flow.messages import pb
+from prospect_flow.node import Node
+
+_COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
+
+
+@dataclass(frozen=True, slots=True)
+class Params:
+    scene: str = "boulder"  # boulder | checker | slab
+    n_points: int = 400_000  # scene surface samples
+
+
+class Sim(Node):
+    name = "sim"
+    inputs = (
+        topics.SERVO_COMMAND.key, topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key,
+        topics.ARM_COMMAND.key, topics.CAMERA_REQUEST.key, topics.ESTOP.key,
+    )
+    outputs = (
+        topics.SERVO_STATE.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
+        topics.ARM_STATE.key, topics.CAMERA_POINTS.key, topics.CLOCK.key, topics.NODE_EVENT.key_for("servo"),
+    )
+    Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        from prospect_flow.sim import SimRig
+        from prospect_flow.sim.config import SimRigConfig
+
+        self.rig = SimRig(SimRigConfig(scene=self.params.scene, n_points=self.params.n_points, seed=ctx.seed))
+        clock, estop = self.rig.clock, EStop()
+        self.estop = estop
+        servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,
+                              settle=self.rig.wait_until_settled)
+        lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop)
+        spectrometer = SpectrometerHandler(self.rig.spectrometer, clock,
+                                           place_reference=lambda kind: self.rig.place_reference(_COVERS[kind]))
+        arm = ArmHandler(self.rig.arm, clock, estop)
+        camera = CameraHandler(self.rig.camera, clock, pose=lambda: (self.rig.camera_pose.translation,
+                                                                     self.rig.camera_pose.rotation))
+        self.handlers = {
+            topics.SERVO_COMMAND.key: servos.on_command,
+            topics.LAMP_COMMAND.key: lamps.on_lamp,
+            topics.TOF_REQUEST.key: lamps.on_request,
+            topics.SPECTRUM_REQUEST.key: spectrometer.on_request,
+            topics.ARM_COMMAND.key: arm.on_command,
+            topics.CAMERA_REQUEST.key: camera.on_request,
+            topics.ESTOP.key: estop.on_estop,
+        }
+
+    def on_message(self, topic, msg):
+        out = self.handlers[topic](msg)
+        return [*out, (topics.CLOCK.key, pb.Clock(stamp_ns=self.rig.clock.now_ns()))]
