@@ -51,9 +51,14 @@ class Annotator(Node):
             self.cloud = None
             return self._drain()
         if topic == topics.SCAN_EVENT.key:
-            if msg.state == pb.SCAN_FINISHED and self.cloud is not None:
-                return [self._cloud_message(msg.header.stamp_ns)]
-            return []
+            if msg.state != pb.SCAN_FINISHED:
+                return []
+            if self.cloud is None:
+                event = pb.ScanEvent(state=pb.SCAN_ERROR, source=self.name,
+                                     reason="scan finished without any associated spectrum: no 4D cloud")
+                event.header.CopyFrom(msg.header)
+                return [(EVENTS, event)]
+            return [self._cloud_message(msg.header.stamp_ns)]
         key = msg.header.acquisition_id
         if topic == topics.ACQUISITION.key:
             self.acquisitions[key] = msg

@@ -80,13 +80,24 @@ class ServoHandler:
 
 
 class ToFLampHandler:
-    def __init__(self, backend: ToFLampBoard, clock: Clock, estop: EStop) -> None:
+    """Lamps and ToF. "Lamps on" is acknowledged only after `warmup_s` (halogen filament: spectra are
+    dim and red-shifted before), through `wait` (sim time in the sim, a sleep on hardware)."""
+
+    def __init__(
+        self, backend: ToFLampBoard, clock: Clock, estop: EStop, *, warmup_s: float = 1.0,
+        wait: Callable[[int], object] | None = None,
+    ) -> None:
         self.backend, self.clock, self.estop = backend, clock, estop
+        self.warmup_ns = int(warmup_s * 1e9)
+        self.wait = wait
         self.last_lamp_command = 0
 
     def on_lamp(self, cmd: pb.LampCommand) -> list[Reply]:
         on = cmd.on and not self.estop.engaged  # an e-stop only ever turns the lamps off
+        was_on = self.backend.lamps_on
         self.backend.set_lamps(on)
+        if on and not was_on and self.wait is not None:
+            self.wait(self.warmup_ns)
         self.last_lamp_command = cmd.command_id
         state = _stamped(pb.LampState(command_id=cmd.command_id, on=self.backend.lamps_on), cmd.header, self.clock)
         state.output_fraction = 1.0 if state.on else 0.0

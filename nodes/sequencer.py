@@ -34,7 +34,7 @@ PLANNER_EVENTS = topics.NODE_EVENT.key_for("planner")
 @dataclass(frozen=True, slots=True)
 class Params:
     scan_id: str = "scan"
-    integration_time_us: int = 20_000
+    integration_time_us: int = 10_000
     references: int = 10  # captures per dark/white reference (paper: median of 10)
     target_offset_m: float = 0.03  # fiber tip to surface along the normal (paper: 3 cm)
     corrections: int = 1  # ToF normal-matching iterations per viewpoint

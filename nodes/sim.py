@@ -22,6 +22,7 @@ _COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAM
 class Params:
     scene: str = "boulder"  # boulder | checker | slab
     n_points: int = 400_000  # scene surface samples
+    lamp_warmup_s: float = 1.0  # wait after lamps on before acknowledging (filament tau 0.15 s)
 
 
 class Sim(Node):
@@ -46,7 +47,7 @@ class Sim(Node):
         self.estop = estop
         servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,
                               settle=self.rig.wait_until_settled)
-        lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop)
+        lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop, warmup_s=self.params.lamp_warmup_s, wait=self.rig.wait)
         spectrometer = SpectrometerHandler(self.rig.spectrometer, clock,
                                            place_reference=lambda kind: self.rig.place_reference(_COVERS[kind]))
         arm = ArmHandler(self.rig.arm, clock, estop)

@@ -167,6 +167,46 @@ def cmd_view(args) -> int:
     return 0
 
 
+class _Progress:
+    """A rich progress bar over viewpoints, fed by scan events."""
+
+    def __init__(self) -> None:
+        from rich.progress import Progress
+
+        self.bar = Progress(transient=False)
+        self.task = None
+
+    def start(self, total: int) -> None:
+        self.bar.start()
+        self.task = self.bar.add_task("viewpoints", total=total)
+
+    def advance(self, done: bool) -> None:
+        if self.task is not None:
+            self.bar.advance(self.task)
+
+    def stop(self) -> None:
+        self.bar.stop()
+
+
+def cmd_scan(args) -> int:
+    from prospect_flow.launch import run_scan
+
+    progress = _Progress()
+    try:
+        res = run_scan(args.out, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed, rig=args.rig,
+                       in_process=args.in_process, log=lambda s: print(s, file=sys.stderr), progress=progress)
+    finally:
+        progress.stop()
+    print(f"scan {'finished' if res.finished else 'ABORTED'}: {res.planned} viewpoints planned, {res.done} done, "
+          f"{res.skipped} skipped")
+    for reason, n in sorted(res.reasons.items()):
+        print(f"  {n:>4} x {reason}")
+    print(f"coverage: planned {res.coverage_planned:.3f}, observed {res.observed_fraction:.3f} of the object cloud")
+    print(f"time: {res.sim_duration_s:.1f} s simulated in {res.wall_s:.1f} s wall")
+    print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
+    return 0 if res.finished else 3
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="prospect", description="PROSPECT robot spectroscopy dataflow")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -213,6 +253,16 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _zenoh_args(n)
     n.set_defaults(func=cmd_node)
+
+    s = sub.add_parser("scan", help="run one scan (simulated rig by default) and record it")
+    s.add_argument("--scene", default="boulder", choices=("boulder", "checker", "slab"))
+    s.add_argument("--mode", default="normal", choices=("normal", "three-axis", "no-rotation"))
+    s.add_argument("--voxel", type=float, default=0.05, metavar="M", help="viewpoint voxel size (paper: 5 cm sparse)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--rig", type=Path, metavar="CONFIG.toml")
+    s.add_argument("--out", type=Path, default=Path("out/scan"))
+    s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
+    s.set_defaults(func=cmd_scan)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")
     c.add_argument("file", type=Path, metavar="FILE.mcap")

@@ -16,7 +16,7 @@ from pathlib import Path
 from prospect_flow import topics
 from prospect_flow.bus.inprocess import InProcessBus
 from prospect_flow.bus.zenoh_bus import PORT_ENV, ZenohBus, ZenohConfig
-from prospect_flow.errors import ProspectError, ReplayError
+from prospect_flow.errors import ConfigError, ProspectError, ReplayError
 from prospect_flow.messages import pb
 from prospect_flow.node import NodeHost, load_node, parse_params
 from prospect_flow.recording.recorder import RecordConfig, Recorder
@@ -245,3 +245,144 @@ def run_demo(out: Path, *, seed: int = 0, samples: int = 40, in_process: bool = 
     deterministic = replayed.read_bytes() == again.read_bytes()
     again.unlink()
     return DemoResult(recording, replayed, counts, sum(compared.values()), deterministic)
+
+
+SCENES = ("boulder", "checker", "slab")
+MODES = ("normal", "three-axis", "no-rotation")
+
+
+@dataclass
+class ScanResult:
+    recording: Path
+    view: Path | None
+    planned: int = 0
+    done: int = 0
+    skipped: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+    coverage_planned: float = 0.0
+    observed_fraction: float = 0.0
+    sim_duration_s: float = 0.0
+    wall_s: float = 0.0
+    finished: bool = False
+
+
+def scan_nodes(*, scene: str, mode: str, voxel_m: float, rig: Path | None, scan_id: str) -> list[NodeLaunch]:
+    if scene not in SCENES:
+        raise ConfigError(f"--scene: expected one of {', '.join(SCENES)}, got {scene!r}")
+    if mode not in MODES:
+        raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if not voxel_m > 0:
+        raise ConfigError(f"--voxel: must be > 0 m, got {voxel_m}")
+    kinematics = {"rig": str(rig)} if rig is not None else {}
+    return [
+        NodeLaunch("sim", {"scene": scene}),
+        NodeLaunch("kinematics", kinematics),
+        NodeLaunch("planner", {"mode": mode, "voxel_m": repr(voxel_m)}),
+        NodeLaunch("calibrator"),
+        NodeLaunch("annotator"),
+        NodeLaunch("sequencer", {"scan_id": scan_id}),
+    ]
+
+
+def run_scan(
+    out: Path,
+    *,
+    scene: str = "boulder",
+    mode: str = "normal",
+    voxel_m: float = 0.05,
+    seed: int = 0,
+    rig: Path | None = None,
+    in_process: bool = False,
+    view: bool = True,
+    timeout_s: float = 900.0,
+    log=print,
+    progress=None,
+) -> ScanResult:
+    """One simulated scan: recorder + nodes, SCAN_STARTED, wait for the end, then the Rerun view."""
+    from prospect_flow.recording.reader import RecordingReader
+
+    if rig is not None and not rig.is_file():
+        raise ConfigError(f"--rig {rig}: no such file")
+    out.mkdir(parents=True, exist_ok=True)
+    recording = out / "scan.mcap"
+    nodes = scan_nodes(scene=scene, mode=mode, voxel_m=voxel_m, rig=rig, scan_id=f"{scene}-{mode}-{seed}")
+    wall0 = time.monotonic()
+    ended = threading.Event()
+    result = ScanResult(recording, None)
+
+    def on_event(env) -> None:
+        msg = env.decode()
+        if msg.state == pb.SCAN_ACQUIRING and progress is not None:
+            progress.start(int(msg.reason.split()[0]) if msg.reason else 0)
+        elif msg.state in (pb.SCAN_VIEWPOINT_DONE, pb.SCAN_VIEWPOINT_SKIPPED) and progress is not None:
+            progress.advance(msg.state == pb.SCAN_VIEWPOINT_DONE)
+        elif msg.state in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):
+            result.finished = msg.state == pb.SCAN_FINISHED
+            if msg.state == pb.SCAN_ABORTED:
+                log(f"scan aborted: {msg.reason}")
+            ended.set()
+
+    start = pb.ScanEvent(state=pb.SCAN_STARTED, source="prospect scan")
+    if in_process:
+        with InProcessGroup(recording, nodes, seed=seed) as group:
+            group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
+            group.bus.publish(topics.SCAN_COMMAND.key, start)
+            group.pump()
+    else:
+        with ProcessGroup(recording, nodes, seed=seed, log=log) as group:
+            group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
+            group.bus.publish(topics.SCAN_COMMAND.key, start)
+            deadline = time.monotonic() + timeout_s
+            while not ended.wait(0.2):
+                group.pump()
+                if time.monotonic() > deadline:
+                    raise ProspectError(f"the scan did not finish within {timeout_s:g} s")
+            if result.finished:  # the annotator answers SCAN_FINISHED with the 4D cloud (or why there is none)
+                answers = (topics.SPECTRAL_CLOUD.key, topics.NODE_EVENT.key_for("annotator"))
+                while not any(group.counts().get(k, 0) for k in answers) and time.monotonic() < deadline:
+                    group.pump()
+                    time.sleep(0.05)
+    if not ended.is_set():
+        raise ProspectError("the scan ended without a SCAN_FINISHED or SCAN_ABORTED event")
+    result.wall_s = time.monotonic() - wall0
+    _summarize(recording, result, RecordingReader)
+    if view:
+        from prospect_flow.viz.rerun_view import build_view
+
+        result.view = out / "scan.rrd"
+        build_view(recording, result.view)
+    return result
+
+
+def _summarize(recording: Path, result: ScanResult, reader_cls) -> None:
+    from collections import Counter
+
+    from prospect_flow.messages import from_ndarray
+
+    reasons: Counter[str] = Counter()
+    first = last = None
+    with reader_cls(recording) as reader:
+        for rec in reader.messages([topics.SCAN_EVENT.key, topics.PLAN.key, topics.SPECTRAL_CLOUD.key,
+                                    topics.CLOCK.key]):
+            env = rec.envelope
+            if env.topic == topics.CLOCK.key:
+                first = env.stamp_ns if first is None else first
+                last = env.stamp_ns
+                continue
+            msg = env.decode()
+            if env.topic == topics.PLAN.key:
+                result.coverage_planned = msg.coverage
+                result.planned = sum(1 for v in msg.viewpoints if v.feasible)
+                for v in msg.viewpoints:
+                    if not v.feasible:
+                        reasons[f"planner: {v.reason.split(' (')[0].split(':')[0]}"] += 1
+            elif env.topic == topics.SPECTRAL_CLOUD.key:
+                count = from_ndarray(msg.observation_count)
+                result.observed_fraction = float((count > 0).mean()) if count.size else 0.0
+            elif msg.state == pb.SCAN_VIEWPOINT_DONE:
+                result.done += 1
+            elif msg.state == pb.SCAN_VIEWPOINT_SKIPPED:
+                result.skipped += 1
+                reasons[msg.reason.split(":")[0]] += 1
+    result.reasons = dict(reasons)
+    result.sim_duration_s = (last - first) / 1e9 if first is not None else 0.0

@@ -1,1 +1,74 @@
+"""The simulated PROSPECT rig: spectral scenes, depth camera, ToF, spectrometer optics, servos, arm, lamps.
 
+Used by sim nodes, tests and benchmarks only; nothing in the library imports it.
+
+Frames (all right-handed, metres)
+---------------------------------
+- **world** = the arm base frame: z up, the table top is the plane z = 0; scenes are centred on
+  ``SimRigConfig.scene_center_m`` (default (0.30, 0) m, within the UR3's reach).
+- **tool** = the Stewart base frame (kinematics.stewart): origin at the servo-axis plane centre, z from
+  the base toward the platform, i.e. toward the object. It is the frame `Arm.move_tool` moves and the
+  tool frame of kinematics.arm.ArmModel.ur3() (tool0, z out of the flange). The planner's "arm frame"
+  (planning.viewpoints, z ∥ up) is this frame turned by π about x: tool rotation = R_arm · diag(1, −1, −1)
+  (`arm_frame_to_tool`); with R_stew = I the probe then looks straight down.
+- **platform**: pose (T, R) in the tool frame = FK of the *true* servo angles; T ≈ (0, 0, 87.3 mm) at
+  neutral. The fiber tip is at ToFLayout.fiber_tip (the platform origin) and looks along +z of the
+  platform; the three VL53L4CD sit at ToFLayout.positions (z = 0) and look along +z too; the three
+  lamps sit at radius 18 mm, 60° off the sensors, and aim at the probe axis 3 cm out.
+- **camera**: x right, y down, z forward (OpenCV), posed in the world by ``SimRig.camera_pose``;
+  ``SimRig.camera_to_base`` is the 4×4 the planner takes as camera_to_base.
+
+World in the fiber's view: probe tip = tool ∘ platform ∘ fiber_tip; probe axis = R_tool R_plat e_z.
+
+Time: one ManualClock (``SimRig.clock``) shared by every device; each call advances it by what it
+takes on the hardware (integration time, arm move, ToF timing budget, bus transactions); servos move
+and lamps warm up as the clock advances (``SimRig.wait``).
+
+Randomness: scenes and every device draw from generators derived from ``SimRigConfig.seed``, one per
+device, so the same seed and the same calls give bit-identical samples.
+"""
+
+from prospect_flow.sim.config import (
+    ArmSimConfig,
+    CameraSimConfig,
+    LampSimConfig,
+    ServoSimConfig,
+    SimRigConfig,
+    SpectrometerSimConfig,
+    ToFSimConfig,
+)
+from prospect_flow.sim.devices import (
+    Footprint,
+    ProbeCover,
+    SimArm,
+    SimDepthCamera,
+    SimServoBus,
+    SimSpectrometer,
+    SimToFLampBoard,
+)
+from prospect_flow.sim.rig import FLIP, SimRig, arm_frame_to_tool
+from prospect_flow.sim.scenes import SCENE_BUILDERS, PartKind, Scene, build_scene
+
+__all__ = [
+    "FLIP",
+    "SCENE_BUILDERS",
+    "ArmSimConfig",
+    "CameraSimConfig",
+    "Footprint",
+    "LampSimConfig",
+    "PartKind",
+    "ProbeCover",
+    "Scene",
+    "ServoSimConfig",
+    "SimArm",
+    "SimDepthCamera",
+    "SimRig",
+    "SimRigConfig",
+    "SimServoBus",
+    "SimSpectrometer",
+    "SimToFLampBoard",
+    "SpectrometerSimConfig",
+    "ToFSimConfig",
+    "arm_frame_to_tool",
+    "build_scene",
+]
