@@ -23,6 +23,7 @@ class Params:
     scene: str = "boulder"  # boulder | checker | slab
     n_points: int = 400_000  # scene surface samples
     lamp_warmup_s: float = 1.0  # wait after lamps on before acknowledging (filament tau 0.15 s)
+    camera_scale: float = 1.0  # depth camera resolution relative to 640 x 576 (small recordings: 0.25)
 
 
 class Sim(Node):
@@ -39,10 +40,15 @@ class Sim(Node):
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
-        from prospect_flow.sim import SimRig
-        from prospect_flow.sim.config import SimRigConfig
+        from dataclasses import replace
 
-        self.rig = SimRig(SimRigConfig(scene=self.params.scene, n_points=self.params.n_points, seed=ctx.seed))
+        from prospect_flow.sim import SimRig
+        from prospect_flow.sim.config import CameraSimConfig, SimRigConfig
+
+        p, cam = self.params, CameraSimConfig()
+        camera = replace(cam, width=round(cam.width * p.camera_scale), height=round(cam.height * p.camera_scale),
+                         fx=cam.fx * p.camera_scale, fy=cam.fy * p.camera_scale)
+        self.rig = SimRig(SimRigConfig(scene=p.scene, n_points=p.n_points, seed=ctx.seed, camera=camera))
         clock, estop = self.rig.clock, EStop()
         self.estop = estop
         servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,

@@ -194,7 +194,8 @@ def cmd_scan(args) -> int:
     progress = _Progress()
     try:
         res = run_scan(args.out, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed, rig=args.rig,
-                       in_process=args.in_process, log=lambda s: print(s, file=sys.stderr), progress=progress)
+                       in_process=args.in_process, camera_scale=args.camera_scale,
+                       log=lambda s: print(s, file=sys.stderr), progress=progress)
     finally:
         progress.stop()
     print(f"scan {'finished' if res.finished else 'ABORTED'}: {res.planned} viewpoints planned, {res.done} done, "
@@ -262,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rig", type=Path, metavar="CONFIG.toml")
     s.add_argument("--out", type=Path, default=Path("out/scan"))
     s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
+    s.add_argument("--camera-scale", type=float, default=1.0, help="sim depth camera resolution factor")
     s.set_defaults(func=cmd_scan)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")

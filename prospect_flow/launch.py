@@ -266,7 +266,9 @@ class ScanResult:
     finished: bool = False
 
 
-def scan_nodes(*, scene: str, mode: str, voxel_m: float, rig: Path | None, scan_id: str) -> list[NodeLaunch]:
+def scan_nodes(
+    *, scene: str, mode: str, voxel_m: float, rig: Path | None, scan_id: str, camera_scale: float = 1.0
+) -> list[NodeLaunch]:
     if scene not in SCENES:
         raise ConfigError(f"--scene: expected one of {', '.join(SCENES)}, got {scene!r}")
     if mode not in MODES:
@@ -275,7 +277,7 @@ def scan_nodes(*, scene: str, mode: str, voxel_m: float, rig: Path | None, scan_
         raise ConfigError(f"--voxel: must be > 0 m, got {voxel_m}")
     kinematics = {"rig": str(rig)} if rig is not None else {}
     return [
-        NodeLaunch("sim", {"scene": scene}),
+        NodeLaunch("sim", {"scene": scene, "camera_scale": repr(camera_scale)}),
         NodeLaunch("kinematics", kinematics),
         NodeLaunch("planner", {"mode": mode, "voxel_m": repr(voxel_m)}),
         NodeLaunch("calibrator"),
@@ -295,6 +297,7 @@ def run_scan(
     in_process: bool = False,
     view: bool = True,
     timeout_s: float = 900.0,
+    camera_scale: float = 1.0,
     log=print,
     progress=None,
 ) -> ScanResult:
@@ -305,7 +308,8 @@ def run_scan(
         raise ConfigError(f"--rig {rig}: no such file")
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "scan.mcap"
-    nodes = scan_nodes(scene=scene, mode=mode, voxel_m=voxel_m, rig=rig, scan_id=f"{scene}-{mode}-{seed}")
+    nodes = scan_nodes(scene=scene, mode=mode, voxel_m=voxel_m, rig=rig, scan_id=f"{scene}-{mode}-{seed}",
+                       camera_scale=camera_scale)
     wall0 = time.monotonic()
     ended = threading.Event()
     result = ScanResult(recording, None)

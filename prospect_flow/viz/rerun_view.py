@@ -1,10 +1,11 @@
 """A Rerun view built from a recording (never from live state): `prospect view FILE.mcap`.
 
 Entities: /world/object (object cloud, grey), /world/cloud4d (4D cloud in pseudo-colour from three
-bands, unobserved grey), /world/viewpoints (probe axes as arrows), /world/arm and /world/stewart
-(frames over time), /tof/<sensor> and /servo/<id> (time series), /spectra/calibrated and
-/spectra/raw (spectrum vs wavelength), /health/<source>/<counter>. Timelines: `sim_time` (each
-sample's own stamp) and `viewpoint` (the viewpoint index a message carries).
+bands, unobserved grey), /world/viewpoints (probe axes as arrows), /world/arm and
+/world/arm/stewart (frames over time), /world/probe (probe axis per acquisition), /tof/<sensor>
+and /servo/<id> (time series), /spectra/calibrated and /spectra/raw/<kind> (spectrum vs
+wavelength), /health/<source>/<counter>, /events. Timelines: `sim_time` (each sample's own stamp)
+and `viewpoint` (the viewpoint index a message carries).
 """
 
 from __future__ import annotations
@@ -108,6 +109,10 @@ class _Logger:
     def arm_pose(self, msg) -> None:
         self._frame("/world/arm", msg.pose)
 
+    def acquisition(self, msg: pb.Acquisition) -> None:
+        tip, rot = from_pose(msg.probe_pose)
+        self.log("/world/probe", self.rr.Arrows3D(origins=[tip], vectors=[rot[:, 2] * msg.depth_m]))
+
     def stewart(self, msg: pb.StewartPose) -> None:
         self._frame("/world/arm/stewart", msg.pose)
 
@@ -148,6 +153,8 @@ def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
         (topics.SPECTRAL_CLOUD.key, log.spectral_cloud),
         (topics.PLAN.key, log.plan),
         (topics.ARM_POSE.key, log.arm_pose),
+        (topics.ARM_STATE.key, log.arm_pose),
+        (topics.ACQUISITION.key, log.acquisition),
         (topics.STEWART_MEASURED.key, log.stewart),
         (topics.TOF_RANGES.key, log.tof),
         (topics.SERVO_STATE.key, log.servo),
