@@ -147,6 +147,12 @@ def cmd_demo(args) -> int:
     return 0 if res.deterministic else 3
 
 
+def cmd_experiment(args) -> int:
+    from prospect_flow import experiments
+
+    return experiments.run(args.name, out=args.out, seed=args.seed, quick=args.quick)
+
+
 def cmd_check(args) -> int:
     from prospect_flow.recording.check import check
 
@@ -265,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
     s.add_argument("--camera-scale", type=float, default=1.0, help="sim depth camera resolution factor")
     s.set_defaults(func=cmd_scan)
+
+    e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")
+    e.add_argument("name", choices=("ablation", "alignment", "kinematics"))
+    e.add_argument("--out", type=Path, default=Path("out/experiment"))
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--quick", action="store_true", help="fewer viewpoints/poses (for tests)")
+    e.set_defaults(func=cmd_experiment)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")
     c.add_argument("file", type=Path, metavar="FILE.mcap")
