@@ -42,6 +42,16 @@ def _key_values(items: list[str], *, nested: bool) -> dict:
     return out
 
 
+def _output_path(path: Path, what: str) -> Path:
+    """Refuse `..` in output paths: nothing is written outside the directory the user names."""
+    if any(part == ".." for part in path.parts):
+        raise ConfigError(f"{what} {path}: '..' is not allowed in output paths; name the directory directly")
+    return path
+
+
+_OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save"}
+
+
 def cmd_record(args) -> int:
     from prospect_flow.launch import run_recorder, stop_on_signals
     from prospect_flow.recording.recorder import RecordConfig
@@ -301,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        for attr, what in _OUTPUTS.items():
+            if isinstance(getattr(args, attr, None), Path):
+                _output_path(getattr(args, attr), what)
         return args.func(args)
     except ProspectError as e:
         if args.debug:

@@ -106,3 +106,76 @@ def test_play_filters_skips_loops_and_adds_a_clock_when_the_recording_has_none(t
     assert got.count(topics.CLOCK.key) >= 20
     with pytest.raises(Exception, match="rate must be positive"):
         play(src, bus, rate=0)
+
+
+def _concrete(pattern: str) -> str:
+    return pattern.replace("**", "x").replace("*", "x")
+
+
+NODES = ["calibrator", "kinematics", "planner", "annotator", "sequencer", "demo_spectrometer"]
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_garbage_and_wrong_schema_on_every_input_is_counted_and_never_forwarded(name):
+    cls = load_node(name)
+    bus = InProcessBus()
+    host = NodeHostFor(cls, bus)
+    published = []
+    bus.subscribe("prospect/**", lambda e: published.append(e.topic) if e.topic in outputs_of(cls) else None)
+    for pattern in cls.inputs:
+        key = _concrete(pattern)
+        bus.publish_envelope(Envelope(key, topics.lookup(key).schema, b"\xff\xfe\xfd garbage \x00", 1))
+        wrong = "prospect.EStop" if "estop" not in key else "prospect.Clock"
+        bus.publish_envelope(Envelope(key, wrong, b"\x08\x01", 1))
+    bus.run_until_idle()
+    assert host.decode_errors == 2 * len(cls.inputs)
+    assert host.processed == 0 and published == []
+
+
+def NodeHostFor(cls, bus):
+    from prospect_flow.node import NodeHost
+
+    return NodeHost(cls, bus)
+
+
+def outputs_of(cls) -> set[str]:
+    return {_concrete(p) for p in cls.outputs}
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32), kind=st.sampled_from(["truncate", "flip", "splice"]))
+def test_replay_and_check_on_damaged_recordings_fail_cleanly(tmp_path, seed, kind):
+    from prospect_flow.errors import ProspectError
+    from prospect_flow.recording.check import check
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(_damage(DEMO_BYTES, seed, kind))
+    try:
+        with RecordingReader(bad) as r:
+            specs = node_specs(["calibrator"], r.node_infos(), registry=load_node)
+        reprocess(bad, tmp_path / "re.mcap", specs)
+    except ProspectError:
+        pass
+    try:
+        check(bad)
+    except ProspectError:
+        pass
+
+
+def test_outputs_refuse_parent_traversal_and_are_never_world_writable(tmp_path):
+    import os
+    import stat
+
+    out = prospect("scan", "--in-process", "--out", str(tmp_path / "a" / ".." / ".." / "escape"))
+    assert out.returncode == 2 and "'..' is not allowed" in out.stderr
+    assert not (tmp_path.parent / "escape").exists()
+    old = os.umask(0)
+    try:
+        with McapWriter(tmp_path / "w.mcap"):
+            pass
+        recover(tmp_path / "w.mcap", tmp_path / "r.mcap")
+    finally:
+        os.umask(old)
+    for name in ("w.mcap", "r.mcap"):
+        mode = stat.S_IMODE((tmp_path / name).stat().st_mode)
+        assert not mode & stat.S_IWOTH, oct(mode)

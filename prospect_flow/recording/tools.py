@@ -18,7 +18,7 @@ from prospect_flow.recording.salvage import (
     SchemaRec,
     salvage,
 )
-from prospect_flow.recording.writer import LIBRARY, PROFILE
+from prospect_flow.recording.writer import LIBRARY, PROFILE, create_private
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,7 +125,7 @@ def recover(src: str | Path, dst: str | Path) -> SalvageReport:
     records = salvage(src, report)  # opens and checks magic lazily
     first = next(records, None)
     try:
-        out = open(dst, "wb")
+        out = create_private(dst)
     except OSError as e:
         raise RecordingError(f"cannot write {dst}: {e.strerror}") from e
     with out:

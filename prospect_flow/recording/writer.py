@@ -17,6 +17,21 @@ from prospect_flow.messages import codec
 from prospect_flow.recording.chunks import ChunkedWriter
 
 PROFILE = "prospect"
+
+FILE_MODE = 0o664  # the user's umask applies on top; never world-writable
+
+
+def create_private(path: Path):
+    """Open `path` for writing (truncating it) with mode FILE_MODE & ~umask: never world-writable."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, FILE_MODE)
+    os.fchmod(fd, FILE_MODE & ~_umask())
+    return os.fdopen(fd, "wb")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 LIBRARY = "prospect_flow"
 
 
@@ -42,7 +57,7 @@ class McapWriter:
         if self.path.is_dir():
             raise RecordingError(f"{self.path} is a directory; give a file name such as scan.mcap")
         try:
-            self._file = open(self.path, "wb")
+            self._file = create_private(self.path)
         except OSError as e:
             raise RecordingError(f"cannot write {self.path}: {e.strerror}") from e
         self._writer = ChunkedWriter(self._file, chunk_size=chunk_size, profile=PROFILE, library=LIBRARY)
