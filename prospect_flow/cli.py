@@ -49,7 +49,7 @@ def _output_path(path: Path, what: str) -> Path:
     return path
 
 
-_OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save"}
+_OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save", "dir": "DIR"}
 
 
 def cmd_record(args) -> int:
@@ -161,6 +161,27 @@ def cmd_experiment(args) -> int:
     from prospect_flow import experiments
 
     return experiments.run(args.name, out=args.out, seed=args.seed, quick=args.quick)
+
+
+def cmd_router(args) -> int:
+    from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
+    from prospect_flow.launch import stop_on_signals
+
+    config = ZenohConfig(mode="router", listen=tuple(args.listen), config_file=args.zenoh_config)
+    stop = stop_on_signals()
+    with ZenohBus(config):
+        print(f"zenoh router up ({', '.join(args.listen) or 'endpoints from ' + str(args.zenoh_config)})",
+              file=sys.stderr, flush=True)
+        stop.wait()
+    return 0
+
+
+def cmd_security_config(args) -> int:
+    from prospect_flow.bus.security import write_security_config
+
+    paths = write_security_config(args.dir, listen=args.listen)
+    print(f"wrote {paths['router']}, {paths['credentials']} and {len(paths) - 2} role configs in {args.dir}")
+    return 0
 
 
 def cmd_check(args) -> int:
@@ -288,6 +309,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--quick", action="store_true", help="fewer viewpoints/poses (for tests)")
     e.set_defaults(func=cmd_experiment)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (several machines; auth + access control)")
+    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    ro.add_argument("--zenoh-config", type=Path, metavar="FILE")
+    ro.set_defaults(func=cmd_router)
+
+    sc = sub.add_parser("security-config", help="write router, credentials and per-role Zenoh configs")
+    sc.add_argument("dir", type=Path)
+    sc.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
+    sc.set_defaults(func=cmd_security_config)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")
     c.add_argument("file", type=Path, metavar="FILE.mcap")

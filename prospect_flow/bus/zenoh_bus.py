@@ -69,10 +69,13 @@ class ZenohConfig:
             cfg = zenoh.Config.from_file(str(self.config_file))
         else:
             cfg = zenoh.Config()
-        cfg.insert_json5("mode", json.dumps(self.mode))
+        if self.config_file is None or self.mode != "peer":
+            cfg.insert_json5("mode", json.dumps(self.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
-        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if listen or self.config_file is None:
+            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect or self.config_file is None:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
         for path, value in self.extra:
             cfg.insert_json5(path, value)
         return cfg
