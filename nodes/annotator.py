@@ -51,11 +51,11 @@ class Annotator(Node):
             self.cloud = None
             return self._drain()
         if topic == topics.SCAN_EVENT.key:
-            if msg.state != pb.SCAN_FINISHED:
+            if msg.state not in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):  # an aborted scan keeps its partial cloud
                 return []
             if self.cloud is None:
                 event = pb.ScanEvent(state=pb.SCAN_ERROR, source=self.name,
-                                     reason="scan finished without any associated spectrum: no 4D cloud")
+                                     reason="scan ended without any associated spectrum: no 4D cloud")
                 event.header.CopyFrom(msg.header)
                 return [(EVENTS, event)]
             return [self._cloud_message(msg.header.stamp_ns)]

@@ -41,6 +41,9 @@ class Params:
     timeout_s: float = 30.0  # per step, on the sim/wall clock
     max_viewpoints: int = 0  # 0: every feasible viewpoint of the plan
     epsilon_m: float = 0.005  # recorded with the acquisition: cone depth = max ToF + epsilon
+    # live watchdog: a step unanswered while the recorder sent this many heartbeats (1 Hz wall clock)
+    # fails, so a dead device node is noticed even though sim time stops with it
+    heartbeat_timeout: int = 5
 
 
 class StepFailed(Exception):
@@ -63,7 +66,7 @@ class Sequencer(Node):
     inputs = (
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        KINEMATICS_EVENTS, PLANNER_EVENTS,
+        KINEMATICS_EVENTS, PLANNER_EVENTS, topics.HEALTH.key_for("recorder"),
     )
     outputs = (
         topics.SCAN_EVENT.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
@@ -76,6 +79,7 @@ class Sequencer(Node):
         self.script: Generator[Step, list, None] | None = None
         self.step: Step | None = None
         self.deadline_ns = 0
+        self.beats = 0
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
         self.reasons: list[str] = []
@@ -90,6 +94,12 @@ class Sequencer(Node):
                 return self._throw(StepFailed(f"aborted: {msg.reason or 'operator'}"), abort=True)
             return []
         if self.step is None:
+            return []
+        if topic == topics.HEALTH.key_for("recorder"):
+            self.beats += 1
+            if self.beats >= self.params.heartbeat_timeout:
+                return self._throw(StepFailed(f"no answer for {self.step.what} during {self.beats} recorder "
+                                              "heartbeats: is its device node running?"))
             return []
         if self.step.accept is not None and self.step.accept(topic, msg):
             self.step.replies.append((topic, msg))
@@ -122,6 +132,7 @@ class Sequencer(Node):
             out.extend(step.outputs)
             if step.accept is not None:
                 self.deadline_ns = self.ctx.clock.now_ns() + int(self.params.timeout_s * NS_PER_S)
+                self.beats = 0
                 break
             replies = []
         return out
@@ -222,7 +233,7 @@ class Sequencer(Node):
             done = self.summary
             yield Step([self._event(pb.SCAN_FINISHED, f"{done['done']} done, {done['skipped']} skipped")])
         except (_Abort, StepFailed) as e:
-            yield Step([self._event(pb.SCAN_ABORTED, str(e))])
+            yield Step([self._event(pb.SCAN_ABORTED, str(e)), self._safe_pose()])
             yield self._lamps(False, self._header())
 
     def _viewpoint(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
@@ -272,6 +283,15 @@ class Sequencer(Node):
         self.summary["done"] += 1
         done = self._event(pb.SCAN_VIEWPOINT_DONE, "; ".join(notes), vp.index)
         yield Step([(topics.ACQUISITION.key, acquisition), done])
+
+    def _safe_pose(self):
+        """The platform's neutral pose (horns horizontal), sent without waiting: the device may be gone."""
+        from prospect_flow.kinematics.stewart import neutral_pose
+
+        target = pb.StewartPose()
+        target.header.CopyFrom(self._header())
+        to_pose(*neutral_pose(), out=target.pose)
+        return topics.STEWART_TARGET.key, target
 
     def _settle(self, translation, rotation, header: pb.Header):
         (topic, reply), = yield self._platform(translation, rotation, header)

@@ -242,6 +242,8 @@ def cmd_scan(args) -> int:
     print(f"coverage: planned {res.coverage_planned:.3f}, observed {res.observed_fraction:.3f} of the object cloud")
     print(f"time: {res.sim_duration_s:.1f} s simulated in {res.wall_s:.1f} s wall")
     print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
+    if res.crashed:
+        print(f"processes that died during the scan: {', '.join(res.crashed)}")
     return 0 if res.finished else 3
 
 

@@ -141,6 +141,8 @@ class ProcessGroup:
 
     def __init__(self, recording: Path, nodes: list[NodeLaunch], *, seed: int, log=print, ready_s: float = 60) -> None:
         self.port = free_port()
+        self.log = log
+        self.reported: set[subprocess.Popen] = set()
         os.environ[PORT_ENV] = str(self.port)
         env = {**os.environ}
         self.bus = ZenohBus(ZenohConfig())  # takes the rendezvous port: the others join it
@@ -171,10 +173,14 @@ class ProcessGroup:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close(check=exc[0] is None)
+        self.close(check=exc[0] is None and not self.reported)
 
     def pump(self) -> None:
-        self._exited()
+        """Report (once) a child that exited; the sequencer's watchdog ends the scan cleanly."""
+        for p in self.procs:
+            if p.poll() is not None and p not in self.reported:
+                self.reported.add(p)
+                self.log(f"{' '.join(p.args[3:5])} exited with code {p.returncode}")
 
     def counts(self) -> dict[str, int]:
         return dict(sync(self.bus).topic_counts)
@@ -264,6 +270,7 @@ class ScanResult:
     sim_duration_s: float = 0.0
     wall_s: float = 0.0
     finished: bool = False
+    crashed: list[str] = field(default_factory=list)
 
 
 def scan_nodes(
@@ -341,11 +348,13 @@ def run_scan(
                 group.pump()
                 if time.monotonic() > deadline:
                     raise ProspectError(f"the scan did not finish within {timeout_s:g} s")
-            if result.finished:  # the annotator answers SCAN_FINISHED with the 4D cloud (or why there is none)
-                answers = (topics.SPECTRAL_CLOUD.key, topics.NODE_EVENT.key_for("annotator"))
-                while not any(group.counts().get(k, 0) for k in answers) and time.monotonic() < deadline:
-                    group.pump()
-                    time.sleep(0.05)
+            # the annotator answers the scan's end with the (partial) 4D cloud, or says why there is none
+            answers = (topics.SPECTRAL_CLOUD.key, topics.NODE_EVENT.key_for("annotator"))
+            while not any(group.counts().get(k, 0) for k in answers) and time.monotonic() < deadline:
+                group.pump()
+                time.sleep(0.05)
+            group.pump()
+            result.crashed = sorted(" ".join(p.args[3:5]) for p in group.reported)
     if not ended.is_set():
         raise ProspectError("the scan ended without a SCAN_FINISHED or SCAN_ABORTED event")
     result.wall_s = time.monotonic() - wall0

@@ -120,7 +120,8 @@ class NodeHost:
         except Exception:  # garbage, truncated or wrong-schema payloads: dropped and counted
             self.decode_errors += 1
             return
-        self.clock.advance_to(env.stamp_ns)
+        if not topic.wall_clock:
+            self.clock.advance_to(env.stamp_ns)
         try:
             outputs = list(self.node.on_message(env.topic, msg) or ())
         except ProspectError:

@@ -23,6 +23,7 @@ class Topic:
     key: str
     type: type[Message]
     doc: str
+    wall_clock: bool = False  # stamped by the host's wall clock: never advances a node's (sim) clock
 
     @property
     def schema(self) -> str:
@@ -36,8 +37,8 @@ class Topic:
 
 
 CLOCK = Topic("prospect/clock", pb.Clock, "sim (or replayed) time")
-HEALTH = Topic("prospect/health/*", pb.Health, "per node/recorder counters, once a second")
-NODE_INFO = Topic("prospect/node/*/info", pb.NodeInfo, "node name, seed and params, once a second")
+HEALTH = Topic("prospect/health/*", pb.Health, "per node/recorder counters, once a second", wall_clock=True)
+NODE_INFO = Topic("prospect/node/*/info", pb.NodeInfo, "node name, seed and params, once a second", wall_clock=True)
 SCAN_EVENT = Topic("prospect/scan/event", pb.ScanEvent, "scan state changes and errors (the sequencer)")
 SCAN_COMMAND = Topic("prospect/scan/command", pb.ScanEvent, "start (SCAN_STARTED) or abort (SCAN_ABORTED) a scan")
 NODE_EVENT = Topic("prospect/node/*/event", pb.ScanEvent, "errors a node reports about its inputs")
