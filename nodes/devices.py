@@ -8,18 +8,24 @@ fault becomes a reply that says so, or an event; an e-stop refuses every actuato
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 
 import numpy as np
+from google.protobuf.message import Message
 
 from prospect_flow import topics
-from prospect_flow.clock import Clock
+from prospect_flow.clock import Clock, WallClock
 from prospect_flow.drivers.protocols import Arm, DepthCamera, ServoBus, Spectrometer, ToFLampBoard
-from prospect_flow.errors import DriverError, KinematicsError
+from prospect_flow.errors import DriverError, KinematicsError, ProspectError
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
+from prospect_flow.node import Node
+
+log = logging.getLogger(__name__)
 
 Reply = tuple[str, object]
+Handlers = dict[str, Callable[[Message], list[Reply]]]
 
 
 def _stamped(msg, request_header: pb.Header, clock: Clock):
@@ -29,15 +35,32 @@ def _stamped(msg, request_header: pb.Header, clock: Clock):
 
 
 class EStop:
-    """Shared e-stop state: engaged by any EStop(engaged=True) until released."""
+    """Shared e-stop state: engaged by any EStop(engaged=True) until released.
+
+    Handlers register what must happen at once when it engages (lamps off, arm stop); every action
+    runs even if an earlier one failed, and the replies they return are published."""
 
     def __init__(self) -> None:
         self.engaged = False
         self.reason = ""
+        self._actions: list[Callable[[pb.EStop], list[Reply]]] = []
+
+    def on_engage(self, action: Callable[[pb.EStop], list[Reply]]) -> None:
+        self._actions.append(action)
 
     def on_estop(self, msg: pb.EStop) -> list[Reply]:
         self.engaged, self.reason = msg.engaged, msg.reason
-        return []
+        if not msg.engaged:
+            return []
+        out, errors = [], []
+        for action in self._actions:
+            try:
+                out.extend(action(msg))
+            except DriverError as e:
+                errors.append(str(e))
+        if errors:
+            raise DriverError("e-stop: " + "; ".join(errors))
+        return out
 
 
 class ServoHandler:
@@ -91,6 +114,16 @@ class ToFLampHandler:
         self.warmup_ns = int(warmup_s * 1e9)
         self.wait = wait
         self.last_lamp_command = 0
+        estop.on_engage(self.lamps_off)
+
+    def lamps_off(self, msg: Message | None = None) -> list[Reply]:
+        """Lamps off now (e-stop `msg`, or the request that failed); an unsolicited LampState (command_id 0)
+        says what the board did."""
+        self.backend.set_lamps(False)
+        header = msg.header if msg is not None else pb.Header()
+        state = _stamped(pb.LampState(command_id=0, on=self.backend.lamps_on), header, self.clock)
+        state.output_fraction = 1.0 if state.on else 0.0
+        return [(topics.LAMP_STATE.key, state)]
 
     def on_lamp(self, cmd: pb.LampCommand) -> list[Reply]:
         on = cmd.on and not self.estop.engaged  # an e-stop only ever turns the lamps off
@@ -141,6 +174,14 @@ class SpectrometerHandler:
 class ArmHandler:
     def __init__(self, backend: Arm, clock: Clock, estop: EStop) -> None:
         self.backend, self.clock, self.estop = backend, clock, estop
+        estop.on_engage(self.stop)
+
+    def stop(self, msg: pb.EStop | None = None) -> list[Reply]:
+        """Stop the arm now (safe from another thread while a move runs); an unsolicited ArmState says so."""
+        self.backend.stop()
+        state = pb.ArmState(command_id=0, error=f"e-stop ({msg.reason})" if msg else "stopped")
+        to_pose(*self.backend.tool_pose(), out=state.pose)
+        return [(topics.ARM_STATE.key, _stamped(state, msg.header if msg else pb.Header(), self.clock))]
 
     def on_command(self, cmd: pb.ArmCommand) -> list[Reply]:
         state = pb.ArmState(command_id=cmd.command_id)
@@ -166,3 +207,60 @@ class CameraHandler:
         msg = point_cloud(points, stamp_ns=self.clock.now_ns(), frame_id=self.frame_id)
         to_pose(*self.pose(), out=msg.pose)  # the camera in the arm base frame: the cloud's origin
         return [(topics.CAMERA_POINTS.key, msg)]
+
+
+class DeviceNode(Node):
+    """Base of the one-device nodes (nodes/servo.py, tof_lamp.py, spectrometer.py, arm.py).
+
+    Opens the backend the rig config (``Params.rig``, a TOML path; empty: simulated) names for the
+    device ``name``, binds its handler (``bind``), stamps with the wall clock (a sim backend's own
+    clock), obeys the e-stop, turns a device fault into an event on ``prospect/node/NAME/event``
+    after ``make_safe``, and leaves the device safe in ``close()``.
+    """
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        from prospect_flow.rig import RigConfig, load_rig, open_backend
+
+        self.rig = load_rig(self.params.rig) if self.params.rig else RigConfig()
+        self.backend = open_backend(self.rig, self.name)
+        self.clock: Clock = self.backend.sim.clock if self.backend.sim is not None else WallClock()
+        self.estop = EStop()
+        self.events = topics.NODE_EVENT.key_for(self.name)
+        try:
+            self.handlers: Handlers = {topics.ESTOP.key: self.estop.on_estop, **self.bind()}
+        except BaseException:
+            self.backend.close()
+            raise
+
+    def bind(self) -> Handlers:
+        """Make the handler for ``self.backend``; returns the callable per input topic."""
+        raise NotImplementedError
+
+    def make_safe(self, request: Message) -> list[Reply]:
+        """After any fault while handling `request`: put the device in its safe state (lamps off, arm stopped)."""
+        return []
+
+    def on_message(self, topic, msg):
+        try:
+            return self.handlers[topic](msg)
+        except Exception as e:
+            out = self._safe_after(msg, e)
+            if not isinstance(e, ProspectError):
+                raise  # a bug: loud, after the device is safe
+            return [*out, self.event(msg.header, f"{topic} failed: {e}")]
+
+    def _safe_after(self, request: Message, error: Exception) -> list[Reply]:
+        try:
+            return self.make_safe(request)
+        except ProspectError as e:
+            log.error("%s: could not make the device safe after %s: %s", self.name, type(error).__name__, e)
+            return [self.event(request.header, f"could not make the device safe after the fault: {e}")]
+
+    def event(self, header: pb.Header, reason: str) -> Reply:
+        return self.events, _stamped(pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source=self.name), header,
+                                     self.clock)
+
+    def close(self) -> None:
+        """Leave the device safe and release it (idempotent). The host calls this when the node exits."""
+        self.backend.close()

@@ -79,6 +79,7 @@ class Sequencer(Node):
         self.script: Generator[Step, list, None] | None = None
         self.step: Step | None = None
         self.deadline_ns = 0
+        self.ended = False
         self.beats = 0
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
@@ -88,7 +89,7 @@ class Sequencer(Node):
     def on_message(self, topic, msg):
         if topic == topics.SCAN_COMMAND.key:
             if msg.state == pb.SCAN_STARTED and self.script is None:
-                self.script, self.step = self._scan(), None
+                self.script, self.step, self.ended = self._scan(), None, False
                 return self._advance(None)
             if msg.state == pb.SCAN_ABORTED and self.script is not None:
                 return self._throw(StepFailed(f"aborted: {msg.reason or 'operator'}"), abort=True)
@@ -126,7 +127,8 @@ class Sequencer(Node):
                 break
             except (StepFailed, _Abort) as e:  # the script could not even clean up: end the scan here
                 self.script, self.step = None, None
-                out.append(self._event(pb.SCAN_ABORTED, str(e)))
+                if not self.ended:
+                    out.append(self._event(pb.SCAN_ABORTED, str(e)))
                 break
             self.step = step
             out.extend(step.outputs)
@@ -152,6 +154,8 @@ class Sequencer(Node):
         return h
 
     def _event(self, state: int, reason: str = "", viewpoint: int | None = None):
+        if state in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):
+            self.ended = True
         event = pb.ScanEvent(state=state, reason=reason, source=self.name)
         event.header.CopyFrom(self._header(viewpoint))
         return topics.SCAN_EVENT.key, event

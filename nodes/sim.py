@@ -69,6 +69,9 @@ class Sim(Node):
             topics.ESTOP.key: estop.on_estop,
         }
 
+    def close(self) -> None:
+        self.rig.close()
+
     def on_message(self, topic, msg):
         out = self.handlers[topic](msg)
         return [*out, (topics.CLOCK.key, pb.Clock(stamp_ns=self.rig.clock.now_ns()))]

@@ -230,8 +230,17 @@ def cmd_scan(args) -> int:
 
     progress = _Progress()
     try:
+        import shlex
+
+        prefixes = {}
+        for item in args.launch_prefix:
+            node, sep, command = item.partition("=")
+            if not sep or not node or not command:
+                raise ConfigError(f"--launch-prefix {item!r}: expected NODE=COMMAND, e.g. sim='ssh robot-pc'")
+            prefixes[node] = shlex.split(command)
         res = run_scan(args.out, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed, rig=args.rig,
-                       in_process=args.in_process, camera_scale=args.camera_scale,
+                       in_process=args.in_process, camera_scale=args.camera_scale, connect=args.connect,
+                       prefixes=prefixes,
                        log=lambda s: print(s, file=sys.stderr), progress=progress)
     finally:
         progress.stop()
@@ -303,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, default=Path("out/scan"))
     s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
     s.add_argument("--camera-scale", type=float, default=1.0, help="sim depth camera resolution factor")
+    s.add_argument("--connect", metavar="ENDPOINT", help="run every process as a client of this Zenoh router")
+    s.add_argument("--launch-prefix", action="append", default=[], metavar="NODE=COMMAND",
+                   help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
     s.set_defaults(func=cmd_scan)
 
     e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")

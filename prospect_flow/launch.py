@@ -9,7 +9,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +57,7 @@ class NodeProcess:
         self.bus.publish(topics.HEALTH.key_for(self.name), self.health())
 
     def close(self) -> None:
+        self.bus.dispatcher.drain()  # the worker is done with the device before the node closes it
         self.host.close()
 
 
@@ -66,10 +67,12 @@ def run_node(name: str, *, seed: int, overrides: Mapping[str, str], zenoh: Zenoh
     params = parse_params(cls.Params, overrides, node=name)
     with ZenohBus(zenoh) as bus:
         proc = NodeProcess(cls, bus, seed=seed, params=params)
-        bus.dispatcher.submit_control(proc.beat)
-        while not stop.wait(HEARTBEAT_S):
+        try:
             bus.dispatcher.submit_control(proc.beat)
-        proc.close()
+            while not stop.wait(HEARTBEAT_S):
+                bus.dispatcher.submit_control(proc.beat)
+        finally:
+            proc.close()
 
 
 def run_recorder(config: RecordConfig, *, zenoh: ZenohConfig, stop: threading.Event, on_ready=None) -> pb.Health:
@@ -135,22 +138,46 @@ class InProcessGroup:
 
 
 class ProcessGroup:
-    """The recorder and each node in its own process over Zenoh on loopback, on a private rendezvous
-    port; this process joins as a peer to drive and watch them. Closing stops every child with
-    SIGINT (they close their files and sessions) and fails if any did not exit cleanly."""
+    """The recorder and each node in its own process over Zenoh; this process joins to drive and
+    watch them. By default: peers on loopback on a private rendezvous port. With `connect`, every
+    process is a client of the Zenoh router there, and `prefixes` run chosen nodes elsewhere (a
+    command put before each one: `ssh robot-pc`, `ip netns exec host2`). Closing stops every child
+    with SIGINT (they close their files and sessions) and fails if any did not exit cleanly."""
 
-    def __init__(self, recording: Path, nodes: list[NodeLaunch], *, seed: int, log=print, ready_s: float = 60) -> None:
-        self.port = free_port()
+    def __init__(
+        self,
+        recording: Path,
+        nodes: list[NodeLaunch],
+        *,
+        seed: int,
+        log=print,
+        ready_s: float = 60,
+        connect: str | None = None,
+        prefixes: Mapping[str, Sequence[str]] | None = None,
+    ) -> None:
         self.log = log
         self.reported: set[subprocess.Popen] = set()
-        os.environ[PORT_ENV] = str(self.port)
+        self.names: dict[subprocess.Popen, str] = {}
+        prefixes = prefixes or {}
+        unknown = set(prefixes) - {n.name for n in nodes} - {"recorder"}
+        if unknown:
+            raise ConfigError(f"--launch-prefix names no node of this scan: {', '.join(sorted(unknown))}")
+        if connect is None:
+            self.port = free_port()
+            os.environ[PORT_ENV] = str(self.port)
+            where, zenoh_args = f"tcp/127.0.0.1:{self.port}", []
+            self.bus = ZenohBus(ZenohConfig())  # takes the rendezvous port: the others join it
+        else:
+            where, zenoh_args = f"the router at {connect}", ["--mode", "client", "--connect", connect]
+            self.bus = ZenohBus(ZenohConfig(mode="client", connect=(connect,)))
         env = {**os.environ}
-        self.bus = ZenohBus(ZenohConfig())  # takes the rendezvous port: the others join it
-        self.procs: list[subprocess.Popen] = [_spawn(["record", str(recording)], env)]
+        self.procs: list[subprocess.Popen] = []
+        self._start("recorder", ["record", str(recording), *zenoh_args], env, prefixes.get("recorder", ()))
         try:
             for launch in nodes:
                 sets = [a for k, v in launch.params.items() for a in ("--set", f"{k}={v}")]
-                self.procs.append(_spawn(["node", launch.name, "--seed", str(seed), *sets], env))
+                args = ["node", launch.name, "--seed", str(seed), *sets, *zenoh_args]
+                self._start(launch.name, args, env, prefixes.get(launch.name, ()))
             self.bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", len(self.procs), timeout_s=ready_s)
             deadline = time.monotonic() + ready_s
             wanted = [topics.NODE_INFO.key_for(n.name) for n in nodes]
@@ -162,12 +189,21 @@ class ProcessGroup:
         except BaseException:
             self.close()
             raise
-        log(f"recorder and {len(nodes)} nodes up on tcp/127.0.0.1:{self.port}")
+        log(f"recorder and {len(nodes)} nodes up on {where}")
+
+    def _start(self, name: str, args: list[str], env: dict[str, str], prefix: Sequence[str]) -> None:
+        proc = subprocess.Popen([*prefix, sys.executable, "-m", "prospect_flow.cli", *args], env=env,
+                                stdin=subprocess.DEVNULL)
+        self.procs.append(proc)
+        self.names[proc] = name
+
+    def process(self, name: str) -> subprocess.Popen:
+        return next(p for p, n in self.names.items() if n == name)
 
     def _exited(self) -> None:
         dead = [p for p in self.procs if p.poll() is not None]
         if dead:
-            raise ProspectError(f"{' '.join(dead[0].args[3:5])} exited with code {dead[0].returncode}")
+            raise ProspectError(f"{self.names[dead[0]]} exited with code {dead[0].returncode}")
 
     def __enter__(self) -> ProcessGroup:
         return self
@@ -180,7 +216,7 @@ class ProcessGroup:
         for p in self.procs:
             if p.poll() is not None and p not in self.reported:
                 self.reported.add(p)
-                self.log(f"{' '.join(p.args[3:5])} exited with code {p.returncode}")
+                self.log(f"{self.names[p]} exited with code {p.returncode}")
 
     def counts(self) -> dict[str, int]:
         return dict(sync(self.bus).topic_counts)
@@ -199,10 +235,6 @@ class ProcessGroup:
         codes = [p.returncode for p in self.procs]
         if check and any(codes):
             raise ProspectError(f"processes exited with {codes} (recorder first)")
-
-
-def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", *args], env=env, stdin=subprocess.DEVNULL)
 
 
 @dataclass(frozen=True, slots=True)
@@ -305,6 +337,8 @@ def run_scan(
     view: bool = True,
     timeout_s: float = 900.0,
     camera_scale: float = 1.0,
+    connect: str | None = None,
+    prefixes: Mapping[str, Sequence[str]] | None = None,
     log=print,
     progress=None,
 ) -> ScanResult:
@@ -340,7 +374,7 @@ def run_scan(
             group.bus.publish(topics.SCAN_COMMAND.key, start)
             group.pump()
     else:
-        with ProcessGroup(recording, nodes, seed=seed, log=log) as group:
+        with ProcessGroup(recording, nodes, seed=seed, log=log, connect=connect, prefixes=prefixes) as group:
             group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
             group.bus.publish(topics.SCAN_COMMAND.key, start)
             deadline = time.monotonic() + timeout_s
@@ -354,7 +388,7 @@ def run_scan(
                 group.pump()
                 time.sleep(0.05)
             group.pump()
-            result.crashed = sorted(" ".join(p.args[3:5]) for p in group.reported)
+            result.crashed = sorted(group.names[p] for p in group.reported)
     if not ended.is_set():
         raise ProspectError("the scan ended without a SCAN_FINISHED or SCAN_ABORTED event")
     result.wall_s = time.monotonic() - wall0

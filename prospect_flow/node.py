@@ -43,6 +43,10 @@ class Node:
     name: ClassVar[str]
     inputs: ClassVar[tuple[str, ...]] = ()
     outputs: ClassVar[tuple[str, ...]] = ()
+    # inputs handled as soon as they arrive, beside the queue (live: on the transport's thread), for
+    # what must not wait behind a long command, such as an e-stop stopping an arm move; the node's
+    # handler for them must be safe to run concurrently with its other handlers
+    urgent_inputs: ClassVar[tuple[str, ...]] = ()
     Params: ClassVar[type] = NoParams
 
     def __init__(self, ctx: NodeContext) -> None:
@@ -54,6 +58,9 @@ class Node:
 
     def on_message(self, topic: str, msg: Message) -> Iterable[Output]:
         raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what the node holds (leave devices safe); called once by the host, last."""
 
 
 def node_rng(seed: int, name: str) -> np.random.Generator:
@@ -108,7 +115,10 @@ class NodeHost:
         self.processed = 0
         self.decode_errors = 0
         self.handler_errors = 0
-        self._subs = [bus.subscribe(pattern, self._on_envelope) for pattern in node_cls.inputs]
+        self._subs = [
+            bus.subscribe(pattern, self._on_envelope, urgent=pattern in node_cls.urgent_inputs)
+            for pattern in node_cls.inputs
+        ]
 
     def _on_envelope(self, env: Envelope) -> None:
         self.received += 1
@@ -162,6 +172,8 @@ class NodeHost:
     def close(self) -> None:
         for s in self._subs:
             s.close()
+        if self._subs:
+            self.node.close()
         self._subs = []
 
 

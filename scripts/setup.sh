@@ -11,15 +11,19 @@ python=${PYTHON:-python3}
 "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
   || { echo "setup: prospect_flow needs Python >= 3.11 (found $("$python" --version))" >&2; exit 1; }
 
-# open3d loads libusb-1.0 at import time
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# system packages: libusb-1.0 (open3d loads it at import); with --dev, iproute2 (the multi-host
+# test makes network namespaces)
+need=()
+ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need+=(libusb-1.0-0)
+[ -n "$extras" ] && ! command -v ip >/dev/null && need+=(iproute2)
+if [ ${#need[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null; then
     sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
-    echo "setup: installing libusb-1.0-0 (needed by open3d)" >&2
+    echo "setup: installing ${need[*]}" >&2
     $sudo apt-get update -qq >/dev/null
-    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq libusb-1.0-0 >/dev/null
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${need[@]}" >/dev/null
   else
-    echo "setup: install libusb-1.0 with your system's package manager (open3d needs it)" >&2
+    echo "setup: install ${need[*]} with your system's package manager" >&2
     exit 1
   fi
 fi

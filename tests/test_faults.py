@@ -28,8 +28,7 @@ def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_pat
         group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
         group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
         assert done.wait(60)
-        sim = group.procs[1]
-        assert sim.args[3:5] == ["node", "sim"]
+        sim = group.process("sim")
         sim.send_signal(signal.SIGKILL)
         assert aborted.wait(30), "the sequencer never noticed the dead device node"
         cloud = threading.Event()

@@ -58,7 +58,8 @@ class Bus(Protocol):
 
     def publish_envelope(self, envelope: Envelope) -> None: ...
 
-    def subscribe(self, pattern: str, handler: Handler) -> Subscription: ...
+    def subscribe(self, pattern: str, handler: Handler, *, urgent: bool = False) -> Subscription:
+        """Deliver matching envelopes to `handler`; `urgent` ones beside the queue, at once."""
 
     def serve(self, key: str, handler: QueryHandler) -> Subscription: ...
 

@@ -47,7 +47,8 @@ class InProcessBus:
             raise BusError("publish on a closed InProcessBus")
         self._queue.append(envelope)
 
-    def subscribe(self, pattern: str, handler: Handler) -> _Sub:
+    def subscribe(self, pattern: str, handler: Handler, *, urgent: bool = False) -> _Sub:
+        # one thread, FIFO: an urgent subscription is delivered like any other
         sub = _Sub(self, pattern, handler)
         self._subs.append(sub)
         return sub

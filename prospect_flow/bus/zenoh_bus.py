@@ -153,8 +153,10 @@ class ZenohBus:
         return bool(self._publisher(topic, schema).matching_status.matching)
 
     # subscribing -----------------------------------------------------------------------------
-    def subscribe(self, pattern: str, handler: Handler):
+    def subscribe(self, pattern: str, handler: Handler, *, urgent: bool = False):
         # The hot path of the recorder: every line here runs per sample on Zenoh's thread.
+        if urgent:
+            return self._declared(self.session.declare_subscriber(pattern, self._urgent(handler)))
         d = self.dispatcher
         queue, wake, capacity = d._queue, d._wake, d.capacity
         unpack = _STAMP_SEQ.unpack
@@ -178,6 +180,19 @@ class ZenohBus:
                 wake.set()
 
         return self._declared(self.session.declare_subscriber(pattern, on_sample))
+
+    def _urgent(self, handler: Handler):
+        def on_sample(sample) -> None:
+            try:
+                stamp, seq = _STAMP_SEQ.unpack(sample.attachment.to_bytes())
+            except (AttributeError, struct.error):
+                stamp, seq = 0, 0
+            env = Envelope(str(sample.key_expr), codec.schema_from_encoding(str(sample.encoding)) or "",
+                           sample.payload.to_bytes(), stamp, seq)
+            self.dispatcher.received += 1
+            self.dispatcher._guarded(handler, env)
+
+        return on_sample
 
     def serve(self, key: str, handler: QueryHandler):
         def on_query(query) -> None:
