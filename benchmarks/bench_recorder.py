@@ -50,7 +50,7 @@ PUBLISHER = textwrap.dedent("""
         for i in range(1, n + 1):
             bus.publish_envelope(Envelope(TOPIC, SCHEMA, payload, i, i))
         t_pub = time.perf_counter() - t0
-        bus.query("@prospect/sync/recorder", timeout_s=120)
+        bus.barrier(timeout_s=120)
         t_all = time.perf_counter() - t0
         print(t_pub, t_all, flush=True)
 """).replace("TOPIC", repr(TOPIC)).replace("SCHEMA", repr(SCHEMA))
@@ -114,7 +114,7 @@ def replay_max_speed(path: Path) -> tuple[float, float, int]:
         with ZenohBus(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",), listen=("tcp/127.0.0.1:0",))) as bus:
             t0 = time.perf_counter()
             result = play(path, bus, max_speed=True)
-            health = sync(bus)
+            health = bus.barrier(timeout_s=120)[0]
             rate = result.published / (time.perf_counter() - t0)
         rec.terminate()
         rec.wait(30)

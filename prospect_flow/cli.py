@@ -122,7 +122,6 @@ def cmd_replay(args) -> int:
         return 0
     if args.verify or args.out or args.set:
         raise ConfigError("--out, --verify and --set go with --nodes")
-    from prospect_flow import topics
     from prospect_flow.bus.zenoh_bus import ZenohBus
     from prospect_flow.launch import stop_on_signals
 
@@ -130,7 +129,7 @@ def cmd_replay(args) -> int:
     with ZenohBus(_zenoh_config(args)) as bus:
         result = play(args.input, bus, rate=args.rate, max_speed=args.max_speed, patterns=args.topics or None,
                       loop=args.loop, start_s=args.start, stop=stop)
-        bus.query(topics.sync_key("*"), timeout_s=5.0)  # barrier: recorders have written what we sent
+        bus.barrier()  # every recorder has written what we sent
     print(f"published {result.published} messages on {len(result.counts)} topics")
     return 0
 

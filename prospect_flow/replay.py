@@ -183,8 +183,8 @@ def play(
     """Re-publish a recording with its recorded timing (scaled by `rate`) or as fast as possible.
 
     A clock topic is published from the recorded log time unless the recording carries its own.
-    With `max_speed`, every `window` messages wait on the sync barrier of every recorder and node
-    (`@prospect/sync/*`), so a subscriber's bounded queue never overflows: nothing is lost."""
+    With `max_speed`, every `window` messages wait on the barrier of every recorder (until it has
+    written all this session sent), so its bounded queue never overflows: nothing is lost."""
     if rate <= 0:
         raise ConfigError(f"--rate must be positive, got {rate}")
     if start_s < 0:
@@ -221,8 +221,8 @@ def play(
                 bus.publish_envelope(env)
                 result.published += 1
                 result.counts[env.topic] += 1
-                if max_speed and result.published % window == 0:
-                    bus.query(topics.sync_key("*"), timeout_s=30.0)
+                if max_speed and result.published % window == 0 and hasattr(bus, "barrier"):
+                    bus.barrier()
             result.loops += 1
             if not loop:
                 return result

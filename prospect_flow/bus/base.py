@@ -8,11 +8,11 @@ from typing import NamedTuple, Protocol
 
 from google.protobuf.message import Message
 
-from prospect_flow.errors import MessageError
 from prospect_flow.messages import codec
 
-# Zenoh attachment: the sample's own timestamp and the publisher's per-topic sequence number.
-_ATTACHMENT = struct.Struct("<qQ")
+# Zenoh attachment: the sample's own timestamp, the per-topic sequence number, and the publishing
+# session's id (barriers count what a recorder got from each session)
+ATTACHMENT = struct.Struct("<qQQ")
 
 
 class Envelope(NamedTuple):
@@ -25,6 +25,7 @@ class Envelope(NamedTuple):
     payload: bytes
     stamp_ns: int
     sequence: int = 0
+    source: int = 0  # id of the session that published it (live only; 0 when read from a file)
 
     @classmethod
     def of(cls, topic: str, msg: Message, *, sequence: int = 0) -> Envelope:
@@ -33,14 +34,6 @@ class Envelope(NamedTuple):
     def decode(self) -> Message:
         return codec.decode(self.schema, self.payload, topic=self.topic)
 
-    def attachment(self) -> bytes:
-        return _ATTACHMENT.pack(self.stamp_ns, self.sequence)
-
-    @staticmethod
-    def parse_attachment(data: bytes | None) -> tuple[int, int]:
-        if data is None or len(data) != _ATTACHMENT.size:
-            raise MessageError(f"sample attachment must be {_ATTACHMENT.size} bytes (stamp, sequence)")
-        return _ATTACHMENT.unpack(data)
 
 
 Handler = Callable[[Envelope], None]

@@ -12,13 +12,14 @@ import json
 import os
 import struct
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from google.protobuf.message import Message
 
-from prospect_flow.bus.base import Envelope, Handler, QueryHandler, SequenceCounter
+from prospect_flow.bus.base import ATTACHMENT, Envelope, Handler, QueryHandler, SequenceCounter
 from prospect_flow.bus.dispatch import Dispatcher
 from prospect_flow.errors import BusError, ConfigError
 from prospect_flow.messages import codec
@@ -27,7 +28,6 @@ DEFAULT_PORT = 7447
 PORT_ENV = "PROSPECT_ZENOH_PORT"
 MODES = ("peer", "client", "router")
 
-_STAMP_SEQ = struct.Struct("<qQ")  # the attachment written by Envelope.attachment()
 _open_sessions = 0
 _open_lock = threading.Lock()
 
@@ -98,6 +98,8 @@ class ZenohBus:
         self.dispatcher = Dispatcher(capacity=self.config.queue_capacity, on_idle=on_idle)
         self._publishers: dict[str, object] = {}
         self._seq = SequenceCounter()
+        self.source_id = int.from_bytes(os.urandom(8), "little") >> 1
+        self.sent = 0
         self._decls: list[_Decl] = []
         self._closed = False
 
@@ -147,7 +149,9 @@ class ZenohBus:
     def publish_envelope(self, envelope: Envelope) -> None:
         if self._closed:
             raise BusError("publish on a closed ZenohBus")
-        self._publisher(envelope.topic, envelope.schema).put(envelope.payload, attachment=envelope.attachment())
+        attachment = ATTACHMENT.pack(envelope.stamp_ns, envelope.sequence, self.source_id)
+        self._publisher(envelope.topic, envelope.schema).put(envelope.payload, attachment=attachment)
+        self.sent += 1
 
     def has_subscribers(self, topic: str, schema: str) -> bool:
         return bool(self._publisher(topic, schema).matching_status.matching)
@@ -159,7 +163,7 @@ class ZenohBus:
             return self._declared(self.session.declare_subscriber(pattern, self._urgent(handler)))
         d = self.dispatcher
         queue, wake, capacity = d._queue, d._wake, d.capacity
-        unpack = _STAMP_SEQ.unpack
+        unpack = ATTACHMENT.unpack
         schemas: dict[str, str] = {}
 
         def on_sample(sample) -> None:
@@ -168,14 +172,15 @@ class ZenohBus:
                 d.dropped += 1
                 return
             try:
-                stamp, seq = unpack(sample.attachment.to_bytes())
+                stamp, seq, source = unpack(sample.attachment.to_bytes())
             except (AttributeError, struct.error):
-                stamp, seq = 0, 0  # a foreign publisher: the handler sees stamp 0
+                stamp, seq, source = 0, 0, 0  # a foreign publisher: the handler sees stamp 0
             encoding = str(sample.encoding)
             schema = schemas.get(encoding)
             if schema is None:
                 schema = schemas[encoding] = codec.schema_from_encoding(encoding) or ""
-            queue.append((handler, Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq)))
+            queue.append((handler, Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq,
+                                            source)))
             if d._sleeping:
                 wake.set()
 
@@ -184,11 +189,11 @@ class ZenohBus:
     def _urgent(self, handler: Handler):
         def on_sample(sample) -> None:
             try:
-                stamp, seq = _STAMP_SEQ.unpack(sample.attachment.to_bytes())
+                stamp, seq, source = ATTACHMENT.unpack(sample.attachment.to_bytes())
             except (AttributeError, struct.error):
-                stamp, seq = 0, 0
+                stamp, seq, source = 0, 0, 0
             env = Envelope(str(sample.key_expr), codec.schema_from_encoding(str(sample.encoding)) or "",
-                           sample.payload.to_bytes(), stamp, seq)
+                           sample.payload.to_bytes(), stamp, seq, source)
             self.dispatcher.received += 1
             self.dispatcher._guarded(handler, env)
 
@@ -207,13 +212,35 @@ class ZenohBus:
         return self._declared(self.session.declare_queryable(key, on_query))
 
     def query(self, key: str, payload: bytes = b"", *, timeout_s: float = 5.0) -> list[bytes]:
-        replies = self.session.get(key, payload=payload, timeout=timeout_s)
+        z = self._zenoh  # same priority and congestion control as data: the query queues behind it
+        replies = self.session.get(key, payload=payload, timeout=timeout_s, priority=z.Priority.DATA,
+                                   congestion_control=z.CongestionControl.BLOCK, express=False)
         return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
     def _declared(self, entity) -> _Decl:
         decl = _Decl(entity)
         self._decls.append(decl)
         return decl
+
+    def barrier(self, name: str = "recorder", *, timeout_s: float = 30.0) -> list:
+        """Wait until every recorder answering `name` has written everything this session published.
+
+        Zenoh keeps order per key, not across keys, so the recorder reports how many samples it got
+        from each session and this polls until the count reaches ours. Returns the recorders'
+        Health (none if no recorder runs)."""
+        from prospect_flow import topics
+        from prospect_flow.messages import pb
+
+        deadline = time.monotonic() + timeout_s
+        me = f"{self.source_id:016x}"
+        while True:
+            healths = [pb.Health.FromString(r) for r in self.query(topics.sync_key(name), timeout_s=timeout_s)]
+            if all(h.source_counts.get(me, 0) >= self.sent for h in healths):
+                return healths
+            if time.monotonic() > deadline:
+                got = min(h.source_counts.get(me, 0) for h in healths)
+                raise BusError(f"barrier: a recorder has {got} of the {self.sent} samples sent after {timeout_s:g} s")
+            time.sleep(0.005)
 
     # liveliness ------------------------------------------------------------------------------
     def declare_alive(self, key: str) -> None:

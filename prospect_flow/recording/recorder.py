@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,7 @@ class Recorder:
         self.config = config
         self.writer = McapWriter(config.path, flush_interval_s=config.flush_interval_s, fsync=config.fsync)
         self.received = 0
+        self.sources: Counter[int] = Counter()
         self._last_log = 0
         self._next_health = time.monotonic() + config.health_period_s
         self._health_topic = topics.HEALTH.key_for(config.name)
@@ -56,6 +58,7 @@ class Recorder:
         if self.config.excludes and any(topics.intersects(p, env.topic) for p in self.config.excludes):
             return
         self.received += 1
+        self.sources[env.source] += 1
         if not env.schema:
             try:
                 env = Envelope(env.topic, topics.lookup(env.topic).schema, env.payload, env.stamp_ns, env.sequence)
@@ -78,6 +81,7 @@ class Recorder:
         )
         msg.header.stamp_ns = time.time_ns()
         msg.topic_counts.update(self.writer.counts)
+        msg.source_counts.update({f"{s:016x}": n for s, n in self.sources.items()})
         return msg
 
     def _publish_health(self) -> None:
