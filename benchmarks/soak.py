@@ -4,7 +4,7 @@
 
 Re-publishes a committed scan recording at full speed (replay --max-speed, with its flow control) as
 many times as it takes to cover `--minutes` of simulated scan time, into `prospect record` in
-another process; samples the recorder's resident memory every half second. Reports the message
+another process; samples the recorder's resident memory every 0.1 s. Reports the message
 count, lost samples (published minus written, per topic) and the memory trend (first vs last
 quarter, median).
 """
@@ -61,7 +61,8 @@ def main() -> None:
         stop = threading.Event()
 
         def watch() -> None:
-            while not stop.wait(0.5):
+            rss.append(proc.memory_info().rss)
+            while not stop.wait(0.1):
                 rss.append(proc.memory_info().rss)
 
         watcher = threading.Thread(target=watch, daemon=True)
@@ -75,6 +76,7 @@ def main() -> None:
         wall = time.perf_counter() - t0
         stop.set()
         watcher.join()
+        rss.append(proc.memory_info().rss)
         rec.terminate()
         rec.wait(60)
     published.pop("prospect/health/recorder", None)  # the live recorder writes its own health too
