@@ -113,6 +113,8 @@ class NodeHost:
         self.node = node_cls(ctx)
         self.received = 0
         self.processed = 0
+        self.gaps = 0
+        self._last_seq: dict[tuple[int, str], int] = {}
         self.decode_errors = 0
         self.handler_errors = 0
         self._subs = [
@@ -122,6 +124,12 @@ class NodeHost:
 
     def _on_envelope(self, env: Envelope) -> None:
         self.received += 1
+        if env.source:  # live: a jump in a publisher's sequence numbers is a sample lost in transit
+            key = (env.source, env.topic)
+            last = self._last_seq.get(key)
+            if last is not None and env.sequence > last + 1:
+                self.gaps += env.sequence - last - 1
+            self._last_seq[key] = env.sequence
         try:
             topic = topics.lookup(env.topic)
             if env.schema and env.schema != topic.schema:
@@ -164,6 +172,7 @@ class NodeHost:
             dropped=dropped,
             decode_errors=self.decode_errors,
             handler_errors=self.handler_errors,
+            gaps=self.gaps,
             queue_depth=queue_depth,
         )
         msg.header.stamp_ns = stamp_ns

@@ -78,3 +78,68 @@ def test_scan_over_three_hosts_equals_the_single_host_scan(hosts, tmp_path):
 
     multi = clouds(tmp_path / "multi" / "scan.mcap")
     assert len(multi) == 1 and multi == clouds(single.recording)
+
+
+def _acquisitions_so_far(path) -> int:
+    """Acquisitions in a recording still being written (read record by record, no footer needed)."""
+    from prospect_flow.recording.salvage import ChannelRec, MessageRec, salvage
+
+    if not path.exists():
+        return 0
+    channel = None
+    n = 0
+    try:
+        for rec in salvage(path):
+            if isinstance(rec, ChannelRec) and rec.topic == topics.ACQUISITION.key:
+                channel = rec.id
+            elif isinstance(rec, MessageRec) and rec.channel_id == channel:
+                n += 1
+    except Exception:
+        return 0
+    return n
+
+
+def test_link_loss_between_hosts_loses_and_duplicates_nothing(hosts, tmp_path):
+    import time
+
+    from prospect_flow.messages import pb
+
+    h1, h2, h3 = hosts
+    router = subprocess.Popen(["ip", "netns", "exec", h1, sys.executable, "-m", "prospect_flow.cli", "router",
+                               "--listen", "tcp/10.251.1.1:7447", "--listen", "tcp/10.251.2.1:7447"],
+                              stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    out = tmp_path / "lossy"
+    try:
+        for line in router.stderr:
+            if "router up" in line:
+                break
+        scan = subprocess.Popen(
+            ["ip", "netns", "exec", h2, sys.executable, "-m", "prospect_flow.cli", "scan", "--scene", "boulder",
+             "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out), "--connect", "tcp/10.251.1.1:7447",
+             "--launch-prefix", f"sim=ip netns exec {h3}"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while _acquisitions_so_far(out / "scan.mcap") < 3:  # the scan is under way
+            assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
+            time.sleep(0.1)
+        link = next(n for n in subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True,
+                                              check=True).stdout.split("\n") if "a2@" in n).split(":")[1].strip()
+        _ip("-n", h1, "link", "set", link.split("@")[0], "down")  # the sim's host drops off the network
+        time.sleep(3.0)  # the outage itself
+        _ip("-n", h1, "link", "set", link.split("@")[0], "up")
+        stdout, stderr = scan.communicate(timeout=240)
+        assert scan.returncode in (0, 3), stderr[-3000:]
+    finally:
+        router.terminate()
+        router.wait(timeout=20)
+    with RecordingReader(out / "scan.mcap") as r:
+        acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
+        events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
+        health = [m.envelope.decode() for m in r.messages([topics.HEALTH.key])]
+        sim_arrivals = [m.log_time_ns for m in r.messages([topics.HEALTH.key_for("sim")])]
+    assert acquisitions == sorted(set(acquisitions)) and len(acquisitions) > 3  # no duplicate, no reordering
+    assert pb.SCAN_FINISHED in [e.state for e in events]  # the link came back and the scan went on to the end
+    # the recorder heard nothing from the sim's host for the outage (its heartbeats arrived late, together)
+    assert max(b - a for a, b in zip(sim_arrivals, sim_arrivals[1:], strict=False)) > 2.5e9
+    # a few seconds is within TCP's and Zenoh's lease: nothing lost, nothing counted as lost
+    assert all(h.gaps == 0 and h.dropped == 0 for h in health)

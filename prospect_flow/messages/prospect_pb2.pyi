@@ -429,7 +429,7 @@ class NodeInfo(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., name: _Optional[str] = ..., seed: _Optional[int] = ..., params: _Optional[_Mapping[str, str]] = ..., inputs: _Optional[_Iterable[str]] = ..., outputs: _Optional[_Iterable[str]] = ..., host: _Optional[str] = ..., pid: _Optional[int] = ...) -> None: ...
 
 class Health(_message.Message):
-    __slots__ = ("header", "source", "received", "processed", "dropped", "decode_errors", "handler_errors", "queue_depth", "topic_counts", "source_counts")
+    __slots__ = ("header", "source", "received", "processed", "dropped", "decode_errors", "handler_errors", "queue_depth", "topic_counts", "source_counts", "gaps")
     class TopicCountsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -454,6 +454,7 @@ class Health(_message.Message):
     QUEUE_DEPTH_FIELD_NUMBER: _ClassVar[int]
     TOPIC_COUNTS_FIELD_NUMBER: _ClassVar[int]
     SOURCE_COUNTS_FIELD_NUMBER: _ClassVar[int]
+    GAPS_FIELD_NUMBER: _ClassVar[int]
     header: Header
     source: str
     received: int
@@ -464,4 +465,5 @@ class Health(_message.Message):
     queue_depth: int
     topic_counts: _containers.ScalarMap[str, int]
     source_counts: _containers.ScalarMap[str, int]
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., source: _Optional[str] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., decode_errors: _Optional[int] = ..., handler_errors: _Optional[int] = ..., queue_depth: _Optional[int] = ..., topic_counts: _Optional[_Mapping[str, int]] = ..., source_counts: _Optional[_Mapping[str, int]] = ...) -> None: ...
+    gaps: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., source: _Optional[str] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., decode_errors: _Optional[int] = ..., handler_errors: _Optional[int] = ..., queue_depth: _Optional[int] = ..., topic_counts: _Optional[_Mapping[str, int]] = ..., source_counts: _Optional[_Mapping[str, int]] = ..., gaps: _Optional[int] = ...) -> None: ...

@@ -137,7 +137,7 @@ class _Logger:
         self.log(f"/spectra/raw/{kind}", self.rr.LineStrips2D([strip]))
 
     def health(self, msg: pb.Health) -> None:
-        for name in ("received", "processed", "dropped", "decode_errors"):
+        for name in ("received", "processed", "dropped", "decode_errors", "gaps"):
             self.log(f"/health/{msg.source}/{name}", self.rr.Scalars(float(getattr(msg, name))))
 
     def scan_event(self, msg: pb.ScanEvent) -> None:
