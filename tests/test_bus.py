@@ -210,3 +210,15 @@ def test_a_slow_node_drops_are_counted_and_published_on_its_health_topic():
     assert h.source == "slow"
     assert h.received == n and h.dropped > 0
     assert h.processed == n - h.dropped  # every sample is either handled or counted as dropped
+
+
+def test_gaps_in_a_publishers_sequence_numbers_are_counted_as_lost():
+    bus = InProcessBus()
+    host = NodeHost(Echo, bus)
+    raw = pb.RawSpectrum(counts=[1.0]).SerializeToString()
+    for source, seqs in ((7, [1, 2, 5, 6]), (9, [1, 3])):  # two sessions: 2 + 1 samples missing
+        for s in seqs:
+            bus.publish_envelope(Envelope(topics.SPECTRUM_RAW.key, "prospect.RawSpectrum", raw, s, s, source))
+    bus.run_until_idle()
+    assert host.gaps == 3 and host.health(0).gaps == 3
+    assert host.processed == 6
