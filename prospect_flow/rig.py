@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -186,7 +185,7 @@ class RigConfig:
     @classmethod
     def from_mapping(cls, doc: Mapping[str, object], *, path: str = "") -> RigConfig:
         """From a parsed rig TOML; unknown sections and keys, wrong types and bad values raise ConfigError."""
-        from prospect_flow.planning.preprocess import config_from_mapping  # the shared typed-table reader
+        from prospect_flow.config import config_from_mapping
 
         if not isinstance(doc, Mapping):
             raise ConfigError(f"rig config: expected a table, got {type(doc).__name__}")
@@ -214,14 +213,10 @@ class RigConfig:
 
 def load_rig(path: str | Path) -> RigConfig:
     """Read and check a rig TOML file; errors name the file and the key path."""
+    from prospect_flow.config import read_toml
+
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{path}: rig config not found") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    doc = read_toml(path)
     try:
         return RigConfig.from_mapping(doc, path=str(path))
     except ConfigError as e:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import enum
 import functools
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -325,14 +324,10 @@ class StewartGeometry:
     @classmethod
     def from_toml(cls, path: str | Path) -> StewartGeometry:
         """Geometry from the ``[stewart]`` table of a rig TOML file (lengths in m, angles in degrees)."""
+        from prospect_flow.config import read_toml
+
         path = Path(path)
-        try:
-            with path.open("rb") as f:
-                doc = tomllib.load(f)
-        except FileNotFoundError as e:
-            raise ConfigError(f"{path}: rig config not found") from e
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        doc = read_toml(path)
         try:
             return cls.from_mapping(doc)
         except ConfigError as e:

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from prospect_flow.config import config_from_mapping
 from prospect_flow.errors import ConfigError, PlanningError
 from prospect_flow.planning.preprocess import (
     PreprocessConfig,
     PreprocessResult,
-    config_from_mapping,
     preprocess,
 )
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator, footprint_area

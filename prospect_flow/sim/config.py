@@ -144,7 +144,7 @@ class SimRigConfig:
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "sim") -> SimRigConfig:
         """From a config table; device sub-tables by field name; unknown keys raise ConfigError."""
-        from prospect_flow.planning.preprocess import config_from_mapping
+        from prospect_flow.config import config_from_mapping
 
         if not isinstance(mapping, Mapping):
             raise ConfigError(f"{section}: expected a table of options, got {type(mapping).__name__}")
