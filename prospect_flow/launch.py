@@ -164,13 +164,12 @@ class ProcessGroup:
             raise ConfigError(f"--launch-prefix names no node of this scan: {', '.join(sorted(unknown))}")
         if connect is None:
             self.port = free_port()
-            os.environ[PORT_ENV] = str(self.port)
             where, zenoh_args = f"tcp/127.0.0.1:{self.port}", []
-            self.bus = ZenohBus(ZenohConfig())  # takes the rendezvous port: the others join it
+            self.bus = ZenohBus(ZenohConfig(rendezvous=self.port))  # takes the rendezvous: the others join it
         else:
             where, zenoh_args = f"the router at {connect}", ["--mode", "client", "--connect", connect]
             self.bus = ZenohBus(ZenohConfig(mode="client", connect=(connect,)))
-        env = {**os.environ}
+        env = {**os.environ, **({PORT_ENV: str(self.port)} if connect is None else {})}
         self.procs: list[subprocess.Popen] = []
         self._start("recorder", ["record", str(recording), *zenoh_args], env, prefixes.get("recorder", ()))
         try:

@@ -51,6 +51,7 @@ class ZenohConfig:
     config_file: Path | None = None
     multicast: bool = False
     queue_capacity: int = 100_000
+    rendezvous: int | None = None  # loopback rendezvous port; None: $PROSPECT_ZENOH_PORT or 7447
     extra: tuple[tuple[str, str], ...] = field(default=())  # (json path, json5 value) overrides
 
     def __post_init__(self) -> None:
@@ -111,7 +112,7 @@ class ZenohBus:
                 return zenoh.open(cfg._zenoh(cfg.listen, cfg.connect))
             except zenoh.ZError as e:
                 raise BusError(f"cannot open Zenoh session ({cfg.mode}, listen={list(cfg.listen)}): {e}") from e
-        port = rendezvous_port()
+        port = cfg.rendezvous if cfg.rendezvous is not None else rendezvous_port()
         rendezvous = f"tcp/127.0.0.1:{port}"
         try:
             return zenoh.open(cfg._zenoh([rendezvous], []))
