@@ -44,10 +44,19 @@ class Params:
     # live watchdog: a step unanswered while the recorder sent this many heartbeats (1 Hz wall clock)
     # fails, so a dead device node is noticed even though sim time stops with it
     heartbeat_timeout: int = 5
+    resume_timeout: int = 60  # heartbeats to wait for a device node that stopped answering to come back
 
 
 class StepFailed(Exception):
     """A step of one viewpoint failed: the viewpoint is skipped with this reason."""
+
+
+class DeviceLost(StepFailed):
+    """The node that answers a step stopped sending heartbeats: wait for it, then retry."""
+
+    def __init__(self, node: str, what: str) -> None:
+        super().__init__(f"{node} stopped answering (waiting for {what})")
+        self.node = node
 
 
 @dataclass
@@ -59,6 +68,8 @@ class Step:
     count: int = 1
     what: str = ""
     replies: list = field(default_factory=list)
+    heartbeats: int | None = None  # watchdog budget in recorder heartbeats (None: Params.heartbeat_timeout)
+    depends_on: tuple[str, ...] = ()  # topics whose publishers must be alive for the reply to come
 
 
 class Sequencer(Node):
@@ -66,7 +77,7 @@ class Sequencer(Node):
     inputs = (
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        KINEMATICS_EVENTS, PLANNER_EVENTS, topics.HEALTH.key_for("recorder"),
+        KINEMATICS_EVENTS, PLANNER_EVENTS, topics.HEALTH.key, topics.NODE_INFO.key,
     )
     outputs = (
         topics.SCAN_EVENT.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
@@ -81,6 +92,12 @@ class Sequencer(Node):
         self.deadline_ns = 0
         self.ended = False
         self.beats = 0
+        self.recorder_beats = 0
+        self.last_seen: dict[str, int] = {}  # node -> recorder heartbeat count when last heard
+        self.pids: dict[str, int] = {}
+        self.restarted: dict[str, int] = {}  # node -> recorder heartbeat count when it came back as a new process
+        self.step_beat0 = 0
+        self.owners: dict[str, str] = {}  # output pattern -> node (from NodeInfo)
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
         self.reasons: list[str] = []
@@ -94,18 +111,31 @@ class Sequencer(Node):
             if msg.state == pb.SCAN_ABORTED and self.script is not None:
                 return self._throw(StepFailed(f"aborted: {msg.reason or 'operator'}"), abort=True)
             return []
-        if self.step is None:
+        if topics.intersects(topics.NODE_INFO.key, topic):  # who publishes what: for the watchdog's reasons
+            for pattern in msg.outputs:
+                self.owners[pattern] = msg.name
+            if self.pids.setdefault(msg.name, msg.pid) != msg.pid:  # the node was restarted
+                self.pids[msg.name] = msg.pid
+                self.restarted[msg.name] = self.recorder_beats
             return []
-        if topic == topics.HEALTH.key_for("recorder"):
-            self.beats += 1
-            if self.beats >= self.params.heartbeat_timeout:
-                return self._throw(StepFailed(f"no answer for {self.step.what} during {self.beats} recorder "
-                                              "heartbeats: is its device node running?"))
+        watchdog = None
+        if topic.startswith("prospect/health/"):
+            self.last_seen[msg.source] = self.recorder_beats
+            if msg.source == "recorder":
+                self.recorder_beats += 1
+                self.beats += 1
+                budget = self.step.heartbeats if self.step and self.step.heartbeats else self.params.heartbeat_timeout
+                watchdog = self.step is not None and self.beats >= budget
+        if self.step is None:
             return []
         if self.step.accept is not None and self.step.accept(topic, msg):
             self.step.replies.append((topic, msg))
             if len(self.step.replies) >= self.step.count:
                 return self._advance(self.step.replies)
+            return []
+        if watchdog:
+            return self._throw(self._silent(self.step))
+        if watchdog is not None:
             return []
         if self.ctx.clock.now_ns() > self.deadline_ns:
             return self._throw(StepFailed(f"timed out after {self.params.timeout_s:g} s waiting for {self.step.what}"))
@@ -135,12 +165,25 @@ class Sequencer(Node):
             if step.accept is not None:
                 self.deadline_ns = self.ctx.clock.now_ns() + int(self.params.timeout_s * NS_PER_S)
                 self.beats = 0
+                self.step_beat0 = self.recorder_beats
                 break
             replies = []
         return out
 
     def _throw(self, error: Exception, *, abort: bool = False):
         return self._advance([], error=_Abort(str(error)) if abort else error)
+
+    def _silent(self, step: Step) -> StepFailed:
+        """Why a step got no answer for its heartbeat budget: a node gone silent (or restarted, which
+        lost the request), or just no answer."""
+        owners = [node for topic in step.depends_on for pattern, node in self.owners.items()
+                  if topics.intersects(pattern, topic)]
+        silent = [n for n in owners if self.recorder_beats - self.last_seen.get(n, -10**9)
+                  >= self.params.heartbeat_timeout or self.restarted.get(n, -1) >= self.step_beat0]
+        if step.heartbeats is None and silent:
+            return DeviceLost(silent[0], step.what)
+        return StepFailed(f"no answer for {step.what} during {self.beats} recorder heartbeats: "
+                          "is its device node running?")
 
     # -- messages ------------------------------------------------------------------------------
     def _id(self) -> int:
@@ -165,7 +208,7 @@ class Sequencer(Node):
         cmd.header.CopyFrom(header)
         return Step([(topics.LAMP_COMMAND.key, cmd)],
                     lambda t, m: t == topics.LAMP_STATE.key and m.command_id == cmd.command_id,
-                    what=f"lamps {'on' if on else 'off'}")
+                    what=f"lamps {'on' if on else 'off'}", depends_on=(topics.LAMP_STATE.key,))
 
     def _capture(self, kind: int, count: int, header: pb.Header) -> Step:
         req = pb.CaptureRequest(request_id=self._id(), kind=kind, count=count,
@@ -173,13 +216,15 @@ class Sequencer(Node):
         req.header.CopyFrom(header)
         return Step([(topics.SPECTRUM_REQUEST.key, req)],
                     lambda t, m: t == topics.SPECTRUM_RAW.key and m.request_id == req.request_id,
-                    count=count, what=f"{count} {pb.SpectrumKind.Name(kind).lower()} spectra")
+                    count=count, what=f"{count} {pb.SpectrumKind.Name(kind).lower()} spectra",
+                    depends_on=(topics.SPECTRUM_RAW.key,))
 
     def _tof(self, header: pb.Header) -> Step:
         req = pb.ToFRequest(request_id=self._id())
         req.header.CopyFrom(header)
         return Step([(topics.TOF_REQUEST.key, req)],
-                    lambda t, m: t == topics.TOF_RANGES.key and m.request_id == req.request_id, what="ToF ranges")
+                    lambda t, m: t == topics.TOF_RANGES.key and m.request_id == req.request_id, what="ToF ranges",
+                    depends_on=(topics.TOF_RANGES.key,))
 
     def _platform(self, translation, rotation, header: pb.Header) -> Step:
         """Command a platform pose; wait for the servos to settle and the measured pose (or a refusal)."""
@@ -199,7 +244,8 @@ class Sequencer(Node):
                 return True
             return False
 
-        return Step([(topics.STEWART_TARGET.key, target)], accept, what="platform pose")
+        return Step([(topics.STEWART_TARGET.key, target)], accept, what="platform pose",
+                    depends_on=(topics.STEWART_MEASURED.key, topics.SERVO_STATE.key))
 
     # -- the scan ------------------------------------------------------------------------------
     def _scan(self) -> Generator[Step, list, None]:
@@ -226,19 +272,44 @@ class Sequencer(Node):
             self.summary["planned"] = len(feasible)
             yield Step([self._event(pb.SCAN_ACQUIRING, f"{len(feasible)} viewpoints")])
             for vp in feasible:
-                try:
-                    yield from self._viewpoint(vp)
-                except StepFailed as e:
-                    self.summary["skipped"] += 1
-                    self.reasons.append(str(e))
-                    yield self._lamps(False, self._header(vp.index))
-                    yield Step([self._event(pb.SCAN_VIEWPOINT_SKIPPED, str(e), vp.index)])
+                yield from self._acquire(vp)
             yield self._lamps(False, self._header())
             done = self.summary
             yield Step([self._event(pb.SCAN_FINISHED, f"{done['done']} done, {done['skipped']} skipped")])
         except (_Abort, StepFailed) as e:
             yield Step([self._event(pb.SCAN_ABORTED, str(e)), self._safe_pose()])
             yield self._lamps(False, self._header())
+
+    def _acquire(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
+        """One viewpoint: skipped with a reason if a step fails; if a device node went silent, wait
+        for it to come back and retry once (a node that does not come back ends the scan)."""
+        for attempt in (1, 2):
+            try:
+                yield from self._viewpoint(vp)
+                return
+            except DeviceLost as e:
+                if attempt == 2:
+                    raise
+                yield from self._wait_for(e.node, vp.index)
+            except StepFailed as e:
+                self.summary["skipped"] += 1
+                self.reasons.append(str(e))
+                try:
+                    yield self._lamps(False, self._header(vp.index))
+                except DeviceLost as lost:
+                    yield from self._wait_for(lost.node, vp.index)
+                yield Step([self._event(pb.SCAN_VIEWPOINT_SKIPPED, str(e), vp.index)])
+                return
+
+    def _wait_for(self, node: str, viewpoint: int) -> Generator[Step, list, None]:
+        """Lamps off and the platform to its safe pose (sent, not awaited), then wait for `node`."""
+        cmd = pb.LampCommand(command_id=self._id(), on=False)
+        cmd.header.CopyFrom(self._header(viewpoint))
+        reason = f"{node} stopped answering: lamps off, waiting up to {self.params.resume_timeout} s for it"
+        yield Step([self._event(pb.SCAN_ERROR, reason, viewpoint), (topics.LAMP_COMMAND.key, cmd), self._safe_pose()],
+                   lambda t, m: t == topics.HEALTH.key_for(node), what=f"{node} to come back",
+                   heartbeats=self.params.resume_timeout)
+        yield Step([self._event(pb.SCAN_ACQUIRING, f"{node} is back: retrying viewpoint {viewpoint}", viewpoint)])
 
     def _viewpoint(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
         p = self.params
@@ -249,7 +320,7 @@ class Sequencer(Node):
         cmd.target.CopyFrom(vp.arm_pose)
         (_, arm), = yield Step([(topics.ARM_COMMAND.key, cmd)],
                                lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
-                               what="the arm")
+                               what="the arm", depends_on=(topics.ARM_STATE.key,))
         if not arm.reached:
             raise StepFailed(f"arm: {arm.error or 'target not reached'}")
         measured = yield from self._settle(*from_pose(vp.stewart_pose), header)

@@ -24,6 +24,7 @@ class Params:
     n_points: int = 400_000  # scene surface samples
     lamp_warmup_s: float = 1.0  # wait after lamps on before acknowledging (filament tau 0.15 s)
     camera_scale: float = 1.0  # depth camera resolution relative to 640 x 576 (small recordings: 0.25)
+    realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
 
 
 class Sim(Node):
@@ -59,6 +60,7 @@ class Sim(Node):
         arm = ArmHandler(self.rig.arm, clock, estop)
         camera = CameraHandler(self.rig.camera, clock, pose=lambda: (self.rig.camera_pose.translation,
                                                                      self.rig.camera_pose.rotation))
+        self._origin: tuple[float, int] | None = None
         self.handlers = {
             topics.SERVO_COMMAND.key: servos.on_command,
             topics.LAMP_COMMAND.key: lamps.on_lamp,
@@ -74,4 +76,19 @@ class Sim(Node):
 
     def on_message(self, topic, msg):
         out = self.handlers[topic](msg)
-        return [*out, (topics.CLOCK.key, pb.Clock(stamp_ns=self.rig.clock.now_ns()))]
+        now = self.rig.clock.now_ns()
+        if self.params.realtime > 0:
+            self._pace(now)
+        return [*out, (topics.CLOCK.key, pb.Clock(stamp_ns=now, rate=self.params.realtime))]
+
+    def _pace(self, sim_now_ns: int) -> None:
+        """Hold the reply until wall time catches up with sim time / realtime (wall pacing only: no
+        effect on any sample, so a paced run records the same data as an unpaced one)."""
+        import time
+
+        if self._origin is None:
+            self._origin = (time.monotonic(), sim_now_ns)
+        wall0, sim0 = self._origin
+        delay = wall0 + (sim_now_ns - sim0) / 1e9 / self.params.realtime - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)

@@ -4,28 +4,44 @@ import signal
 import threading
 
 from prospect_flow import topics
-from prospect_flow.launch import ProcessGroup, scan_nodes
+from prospect_flow.launch import NodeLaunch, ProcessGroup, scan_nodes
 from prospect_flow.messages import from_ndarray, pb
 from prospect_flow.recording import RecordingReader
 
 
-def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_path, zenoh_port):
-    recording = tmp_path / "scan.mcap"
+def _nodes(**sequencer):
+    """The checker scan, its sim paced at 10x real time so a node can be killed mid-scan."""
     nodes = scan_nodes(scene="checker", mode="normal", voxel_m=0.05, rig=None, scan_id="fault", camera_scale=0.25)
-    done, aborted = threading.Event(), threading.Event()
+    extra = {"sequencer": {k: str(v) for k, v in sequencer.items()}, "sim": {"realtime": "10"}}
+    return [NodeLaunch(n.name, {**n.params, **extra.get(n.name, {})}) for n in nodes]
+
+
+def _watch(bus, done_after: int):
+    done, aborted, finished, resumed = (threading.Event() for _ in range(4))
     count = [0]
 
     def on_event(env):
         msg = env.decode()
         if msg.state == pb.SCAN_VIEWPOINT_DONE:
             count[0] += 1
-            if count[0] == 3:
+            if count[0] == done_after:
                 done.set()
         elif msg.state == pb.SCAN_ABORTED:
             aborted.set()
+        elif msg.state == pb.SCAN_FINISHED:
+            finished.set()
+        elif msg.state == pb.SCAN_ACQUIRING and "is back" in msg.reason:
+            resumed.set()
 
+    bus.subscribe(topics.SCAN_EVENT.key, on_event)
+    return done, aborted, finished, resumed
+
+
+def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_path, zenoh_port):
+    recording = tmp_path / "scan.mcap"
+    nodes = _nodes(resume_timeout=3)
     with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
-        group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
+        done, aborted, _, _ = _watch(group.bus, 3)
         group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
         assert done.wait(60)
         sim = group.process("sim")
@@ -42,8 +58,47 @@ def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_pat
         after = [m.envelope.decode() for m in r.messages([topics.LAMP_COMMAND.key, topics.STEWART_TARGET.key])
                  if m.envelope.stamp_ns >= abort.header.stamp_ns]
         (final,) = [m.envelope.decode() for m in r.messages([topics.SPECTRAL_CLOUD.key])]
-    assert "device node running" in abort.reason
+    assert "sim to come back" in abort.reason and "device node running" in abort.reason
+    assert any(e.state == pb.SCAN_ERROR and "sim stopped answering" in e.reason for e in events)
     assert any(isinstance(m, pb.LampCommand) and not m.on for m in after)  # lamps off
     assert any(isinstance(m, pb.StewartPose) for m in after)  # platform sent to its safe pose
     observed = (from_ndarray(final.observation_count) > 0).sum()
     assert observed > 0 and from_ndarray(final.acquisition_ids).size >= 3  # the partial 4D cloud is saved
+
+
+def test_scan_resumes_when_the_device_node_comes_back(tmp_path, zenoh_port):
+    import os
+    import subprocess
+    import sys
+
+    recording = tmp_path / "scan.mcap"
+    nodes = _nodes(resume_timeout=60)
+    with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
+        done, aborted, finished, resumed = _watch(group.bus, 2)
+        group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
+        assert done.wait(60)
+        sim = group.process("sim")
+        sim.send_signal(signal.SIGKILL)
+        sim.wait(10)
+        launch = next(n for n in nodes if n.name == "sim")
+        sets = [a for k, v in launch.params.items() for a in ("--set", f"{k}={v}")]
+        env = {**os.environ, "PROSPECT_ZENOH_PORT": str(group.port)}
+        again = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", "node", "sim", "--seed", "0", *sets],
+                                 env=env, stdin=subprocess.DEVNULL)  # `prospect node sim` restarted by hand
+        try:
+            assert resumed.wait(60), "the scan did not resume"
+            assert finished.wait(120) and not aborted.is_set()
+            cloud = threading.Event()
+            group.bus.subscribe(topics.SPECTRAL_CLOUD.key, lambda e: cloud.set())
+            assert cloud.wait(20) or group.counts().get(topics.SPECTRAL_CLOUD.key, 0)
+            group.pump()
+            assert group.reported == {sim}  # the killed one; the restarted one is not the group's
+        finally:
+            again.send_signal(signal.SIGINT)
+            again.wait(20)
+        assert again.returncode == 0
+    with RecordingReader(recording) as r:
+        acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
+        plan = next(m.envelope.decode() for m in r.messages([topics.PLAN.key]))
+    assert acquisitions == sorted(set(acquisitions))
+    assert len(acquisitions) == sum(1 for v in plan.viewpoints if v.feasible)  # every viewpoint acquired
