@@ -239,7 +239,7 @@ def cmd_scan(args) -> int:
             prefixes[node] = shlex.split(command)
         res = run_scan(args.out, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed, rig=args.rig,
                        in_process=args.in_process, camera_scale=args.camera_scale, connect=args.connect,
-                       prefixes=prefixes,
+                       prefixes=prefixes, zenoh_config=args.zenoh_config,
                        log=lambda s: print(s, file=sys.stderr), progress=progress)
     finally:
         progress.stop()
@@ -314,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", metavar="ENDPOINT", help="run every process as a client of this Zenoh router")
     s.add_argument("--launch-prefix", action="append", default=[], metavar="NODE=COMMAND",
                    help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
+    s.add_argument("--zenoh-config", type=Path, metavar="FILE", help="with --connect: a Zenoh config for every process")
     s.set_defaults(func=cmd_scan)
 
     e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")

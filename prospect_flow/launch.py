@@ -154,6 +154,7 @@ class ProcessGroup:
         ready_s: float = 60,
         connect: str | None = None,
         prefixes: Mapping[str, Sequence[str]] | None = None,
+        zenoh_config: Path | None = None,
     ) -> None:
         self.log = log
         self.reported: set[subprocess.Popen] = set()
@@ -168,7 +169,9 @@ class ProcessGroup:
             self.bus = ZenohBus(ZenohConfig(rendezvous=self.port))  # takes the rendezvous: the others join it
         else:
             where, zenoh_args = f"the router at {connect}", ["--mode", "client", "--connect", connect]
-            self.bus = ZenohBus(ZenohConfig(mode="client", connect=(connect,)))
+            if zenoh_config is not None:  # e.g. credentials, TLS, lease: for every process
+                zenoh_args += ["--zenoh-config", str(zenoh_config)]
+            self.bus = ZenohBus(ZenohConfig(mode="client", connect=(connect,), config_file=zenoh_config))
         env = {**os.environ, **({PORT_ENV: str(self.port)} if connect is None else {})}
         self.procs: list[subprocess.Popen] = []
         self._start("recorder", ["record", str(recording), *zenoh_args], env, prefixes.get("recorder", ()))
@@ -338,6 +341,7 @@ def run_scan(
     camera_scale: float = 1.0,
     connect: str | None = None,
     prefixes: Mapping[str, Sequence[str]] | None = None,
+    zenoh_config: Path | None = None,
     log=print,
     progress=None,
 ) -> ScanResult:
@@ -373,7 +377,8 @@ def run_scan(
             group.bus.publish(topics.SCAN_COMMAND.key, start)
             group.pump()
     else:
-        with ProcessGroup(recording, nodes, seed=seed, log=log, connect=connect, prefixes=prefixes) as group:
+        with ProcessGroup(recording, nodes, seed=seed, log=log, connect=connect, prefixes=prefixes,
+                          zenoh_config=zenoh_config) as group:
             group.bus.subscribe(topics.SCAN_EVENT.key, on_event)
             group.bus.publish(topics.SCAN_COMMAND.key, start)
             deadline = time.monotonic() + timeout_s

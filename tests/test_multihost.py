@@ -143,3 +143,54 @@ def test_link_loss_between_hosts_loses_and_duplicates_nothing(hosts, tmp_path):
     assert max(b - a for a, b in zip(sim_arrivals, sim_arrivals[1:], strict=False)) > 2.5e9
     # a few seconds is within TCP's and Zenoh's lease: nothing lost, nothing counted as lost
     assert all(h.gaps == 0 and h.dropped == 0 for h in health)
+
+
+def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp_path):
+    """The sim's host is cut off longer than Zenoh's lease (2 s here): its session drops, the
+    sequencer waits for it, it reconnects by itself and the scan goes on; what was lost in the
+    outage shows up as sequence gaps on the health topic."""
+    import json
+    import time
+
+    from prospect_flow.messages import pb
+
+    h1, h2, h3 = hosts
+    lease = tmp_path / "lease.json5"
+    lease.write_text(json.dumps({"transport": {"link": {"tx": {"lease": 2000, "keep_alive": 4}}}}))
+    router = subprocess.Popen(["ip", "netns", "exec", h1, sys.executable, "-m", "prospect_flow.cli", "router",
+                               "--listen", "tcp/10.251.1.1:7447", "--listen", "tcp/10.251.2.1:7447",
+                               "--zenoh-config", str(lease)],
+                              stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    out = tmp_path / "cut"
+    try:
+        for line in router.stderr:
+            if "router up" in line:
+                break
+        scan = subprocess.Popen(
+            ["ip", "netns", "exec", h2, sys.executable, "-m", "prospect_flow.cli", "scan", "--scene", "boulder",
+             "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out), "--connect", "tcp/10.251.1.1:7447",
+             "--zenoh-config", str(lease), "--launch-prefix", f"sim=ip netns exec {h3}"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while _acquisitions_so_far(out / "scan.mcap") < 3:
+            assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
+            time.sleep(0.1)
+        link = next(n for n in subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True,
+                                              check=True).stdout.split("\n") if "a2@" in n).split(":")[1].strip()
+        _ip("-n", h1, "link", "set", link.split("@")[0], "down")
+        time.sleep(6.0)  # the outage: three leases
+        _ip("-n", h1, "link", "set", link.split("@")[0], "up")
+        stdout, stderr = scan.communicate(timeout=240)
+        assert scan.returncode == 0, stderr[-3000:]
+    finally:
+        router.terminate()
+        router.wait(timeout=20)
+    with RecordingReader(out / "scan.mcap") as r:
+        acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
+        events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
+        health = [m.envelope.decode() for m in r.messages([topics.HEALTH.key])]
+    assert acquisitions == sorted(set(acquisitions))
+    reasons = [e.reason for e in events]
+    assert any("sim stopped answering" in r for r in reasons) and any("sim is back" in r for r in reasons)
+    assert events[-1].state == pb.SCAN_FINISHED
+    assert max(h.gaps for h in health if h.source == "sequencer") > 0  # the lost samples were counted
