@@ -149,3 +149,22 @@ def test_calibrator_reports_a_saturated_sample_as_a_scan_event_and_carries_on(tm
     with RecordingReader(tmp_path / "out.mcap") as r:
         (event,) = [pb.ScanEvent.FromString(m.envelope.payload) for m in r.messages([events])]
     assert event.state == pb.SCAN_ERROR and "saturated" in event.reason and event.source == "calibrator"
+
+
+def test_barrier_returns_for_a_recorder_that_started_late(zenoh_port, tmp_path):
+    with ZenohBus() as bus:
+        for i in range(100):  # nobody records these
+            bus.publish(topics.CLOCK.key, pb.Clock(stamp_ns=i))
+        rec = spawn("record", str(tmp_path / "late.mcap"))
+        try:
+            wait_for_line(rec, "recording prospect/**")
+            bus.wait_alive(topics.liveliness_key("recorder", "recorder"), timeout_s=20)
+            while not bus.has_subscribers(topics.TOF_RANGES.key, "prospect.ToFRanges"):
+                threading.Event().wait(0.01)
+            for i in range(50):
+                bus.publish(topics.TOF_RANGES.key, pb.ToFRanges(sequence=i))
+            (health,) = bus.barrier(timeout_s=20)  # does not wait forever for the 100 it never saw
+            assert health.topic_counts[topics.TOF_RANGES.key] == 50
+        finally:
+            rec.send_signal(signal.SIGINT)
+            rec.wait(timeout=20)

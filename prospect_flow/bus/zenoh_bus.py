@@ -223,24 +223,33 @@ class ZenohBus:
         self._decls.append(decl)
         return decl
 
-    def barrier(self, name: str = "recorder", *, timeout_s: float = 30.0) -> list:
+    def barrier(self, name: str = "recorder", *, timeout_s: float = 30.0, settle_s: float = 0.5) -> list:
         """Wait until every recorder answering `name` has written everything this session published.
 
         Zenoh keeps order per key, not across keys, so the recorder reports how many samples it got
-        from each session and this polls until the count reaches ours. Returns the recorders'
-        Health (none if no recorder runs)."""
+        from each session and this polls until the count reaches ours, or (a recorder that started
+        after we did never gets them all) until its count and queue have been still for `settle_s`.
+        Returns the recorders' Health (none if no recorder runs)."""
         from prospect_flow import topics
         from prospect_flow.messages import pb
 
         deadline = time.monotonic() + timeout_s
         me = f"{self.source_id:016x}"
+        last: tuple | None = None
+        still_since = time.monotonic()
         while True:
             healths = [pb.Health.FromString(r) for r in self.query(topics.sync_key(name), timeout_s=timeout_s)]
-            if all(h.source_counts.get(me, 0) >= self.sent for h in healths):
+            counts = tuple(h.source_counts.get(me, 0) for h in healths)
+            if all(n >= self.sent for n in counts):
                 return healths
-            if time.monotonic() > deadline:
-                got = min(h.source_counts.get(me, 0) for h in healths)
-                raise BusError(f"barrier: a recorder has {got} of the {self.sent} samples sent after {timeout_s:g} s")
+            now = time.monotonic()
+            if counts != last or any(h.queue_depth for h in healths):
+                last, still_since = counts, now
+            elif now - still_since >= settle_s:
+                return healths  # nothing more is coming: those samples were sent before it listened
+            if now > deadline:
+                raise BusError(f"barrier: a recorder has {min(counts)} of the {self.sent} samples sent "
+                               f"after {timeout_s:g} s")
             time.sleep(0.005)
 
     # liveliness ------------------------------------------------------------------------------
