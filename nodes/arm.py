@@ -24,7 +24,7 @@ class ArmNode(DeviceNode):
     name = "arm"
     inputs = (topics.ARM_COMMAND.key, topics.ESTOP.key)
     urgent_inputs = (topics.ESTOP.key,)  # stops a move in progress (URArm.stop() is thread-safe)
-    outputs = (topics.ARM_STATE.key, topics.NODE_EVENT.key_for("arm"))
+    outputs = (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.NODE_EVENT.key_for("arm"))
     Params = Params
 
     def bind(self) -> Handlers:

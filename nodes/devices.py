@@ -171,6 +171,22 @@ class SpectrometerHandler:
         return out
 
 
+BASE_FRAME, TOOL_FRAME, PLATFORM_FRAME = "base", "tool", "platform"
+
+
+def tool_frames(translation, rotation, stamp_ns: int) -> list[Reply]:
+    """The measured tool frame for Foxglove: a base -> tool transform and a PoseInFrame."""
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    from prospect_flow.messages.geometry import frame_transform, set_stamp
+
+    pose = PoseInFrame(frame_id=BASE_FRAME)
+    set_stamp(pose.timestamp, stamp_ns)
+    to_pose(translation, rotation, out=pose.pose)
+    tf = frame_transform(BASE_FRAME, TOOL_FRAME, translation, rotation, stamp_ns=stamp_ns)
+    return [(topics.TF.key, tf), (topics.ARM_POSE.key, pose)]
+
+
 class ArmHandler:
     def __init__(self, backend: Arm, clock: Clock, estop: EStop) -> None:
         self.backend, self.clock, self.estop = backend, clock, estop
@@ -193,8 +209,10 @@ class ArmHandler:
                 state.reached = True
             except (DriverError, KinematicsError) as e:
                 state.error = str(e)
-        to_pose(*self.backend.tool_pose(), out=state.pose)
-        return [(topics.ARM_STATE.key, _stamped(state, cmd.header, self.clock))]
+        translation, rotation = self.backend.tool_pose()
+        to_pose(translation, rotation, out=state.pose)
+        state = _stamped(state, cmd.header, self.clock)
+        return [(topics.ARM_STATE.key, state), *tool_frames(translation, rotation, state.header.stamp_ns)]
 
 
 class CameraHandler:

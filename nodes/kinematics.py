@@ -15,7 +15,7 @@ from prospect_flow import topics
 from prospect_flow.errors import KinematicsError
 from prospect_flow.kinematics.stewart import StewartGeometry, forward_kinematics, goal_ticks, inverse_kinematics
 from prospect_flow.messages import pb, set_repeated
-from prospect_flow.messages.geometry import from_pose, to_pose
+from prospect_flow.messages.geometry import frame_transform, from_pose, to_pose
 from prospect_flow.node import Node
 
 EVENTS = topics.NODE_EVENT.key_for("kinematics")
@@ -33,7 +33,7 @@ def load_geometry(rig: str) -> StewartGeometry:
 class Kinematics(Node):
     name = "kinematics"
     inputs = (topics.STEWART_TARGET.key, topics.SERVO_STATE.key)
-    outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, EVENTS)
+    outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, topics.TF.key, EVENTS)
     Params = Params
 
     def __init__(self, ctx) -> None:
@@ -45,7 +45,12 @@ class Kinematics(Node):
     def on_message(self, topic, msg):
         if topic == topics.STEWART_TARGET.key:
             return [self._command(msg)]
-        return [self._measured(msg)]
+        out = self._measured(msg)
+        if out[0] != topics.STEWART_MEASURED.key:
+            return [out]
+        # the measured platform for Foxglove: tool -> platform
+        tf = frame_transform("tool", "platform", *from_pose(out[1].pose), stamp_ns=out[1].header.stamp_ns)
+        return [out, (topics.TF.key, tf)]
 
     def _command(self, target: pb.StewartPose):
         translation, rotation = from_pose(target.pose)

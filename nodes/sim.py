@@ -35,7 +35,8 @@ class Sim(Node):
     )
     outputs = (
         topics.SERVO_STATE.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        topics.ARM_STATE.key, topics.CAMERA_POINTS.key, topics.CLOCK.key, topics.NODE_EVENT.key_for("servo"),
+        topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.CAMERA_POINTS.key, topics.CLOCK.key,
+        topics.NODE_EVENT.key_for("servo"),
     )
     Params = Params
 

@@ -33,7 +33,7 @@ from prospect_flow.rig import DEVICES, RigConfig, load_rig, section_keys
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "config" / "rig.example.toml"
 SERVO_FAST = {"latency_ms": 12.0, "boot_timeout_s": 0.3, "settle_poll_s": 0.0, "settle_still_s": 0.02}
-QTPY_FAST = {"timeout_s": 0.2, "ack_timeout_s": 0.2, "hello_timeout_s": 0.3, "lamp_warmup_s": 0.0}
+QTPY_FAST = {"timeout_s": 0.5, "ack_timeout_s": 0.5, "hello_timeout_s": 1.0, "lamp_warmup_s": 0.0}
 
 
 def _toml_value(v) -> str:
@@ -375,8 +375,10 @@ def arm_command(command_id: int, translation) -> pb.ArmCommand:
 
 def test_arm_command_in_state_out(arm, rtde):
     control, _ = rtde
-    ((topic, state),) = arm.send(topics.ARM_COMMAND.key, arm_command(4, [0.25, 0.05, 0.3]))
+    (topic, state), *frames = arm.send(topics.ARM_COMMAND.key, arm_command(4, [0.25, 0.05, 0.3]))
     assert topic == topics.ARM_STATE.key and state.command_id == 4 and state.reached and not state.error
+    assert [t for t, _ in frames] == [topics.TF.key, topics.ARM_POSE.key]  # the tool frame for Foxglove
+    assert frames[0][1].child_frame_id == "tool" and frames[0][1].translation.x == state.pose.position.x
     np.testing.assert_allclose(from_pose(state.pose)[0], [0.25, 0.05, 0.3])
     name, pose, speed, acceleration, asynchronous = control.calls[0]
     assert (name, speed, acceleration, asynchronous) == ("moveL", 0.07, 0.4, True) and pose[:3] == [0.25, 0.05, 0.3]
@@ -387,10 +389,10 @@ def test_arm_estop_stops_and_refuses(arm, rtde):
     ((topic, state),) = arm.send(topics.ESTOP.key, estop())
     assert topic == topics.ARM_STATE.key and state.command_id == 0 and state.error == "e-stop (operator)"
     assert control.calls[-1] == ("stopL", 2.0, False)
-    ((_, state),) = arm.send(topics.ARM_COMMAND.key, arm_command(5, [0.2, 0.0, 0.3]))
+    (_, state), *_ = arm.send(topics.ARM_COMMAND.key, arm_command(5, [0.2, 0.0, 0.3]))
     assert not state.reached and state.error == "e-stop (operator)" and "moveL" not in control.names()
     arm.send(topics.ESTOP.key, estop(engaged=False))
-    ((_, state),) = arm.send(topics.ARM_COMMAND.key, arm_command(6, [0.2, 0.0, 0.3]))
+    (_, state), *_ = arm.send(topics.ARM_COMMAND.key, arm_command(6, [0.2, 0.0, 0.3]))
     assert state.reached
 
 

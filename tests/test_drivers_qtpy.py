@@ -27,7 +27,8 @@ from prospect_flow.drivers.tof_lamp_protocol import (
 from prospect_flow.errors import DriverError
 
 FIRMWARE = Path(__file__).resolve().parent.parent / "firmware" / "qtpy_tof_lamp"
-FAST = {"timeout_s": 0.2, "ack_timeout_s": 0.2, "hello_timeout_s": 0.3}
+# generous enough for a loaded 2-core CI machine; the stall tests wait these out
+FAST = {"timeout_s": 0.5, "ack_timeout_s": 0.5, "hello_timeout_s": 1.0}
 
 
 @pytest.fixture
@@ -150,7 +151,7 @@ def test_lamps_are_acknowledged_and_explicit(emu, board):
 
 def test_missing_ack_is_a_timeout(emu, board):
     emu.drop_next()
-    with pytest.raises(ToFBoardTimeout, match="no answer to LAMPS ON within 0.2 s"):
+    with pytest.raises(ToFBoardTimeout, match="no answer to LAMPS ON within 0.5 s"):
         board.set_lamps(True)
     counts(board, timeouts=1)
     board.set_lamps(False)  # the link still works

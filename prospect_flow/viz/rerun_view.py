@@ -152,7 +152,6 @@ def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
         (topics.CAMERA_POINTS.key, log.camera_points),
         (topics.SPECTRAL_CLOUD.key, log.spectral_cloud),
         (topics.PLAN.key, log.plan),
-        (topics.ARM_POSE.key, log.arm_pose),
         (topics.ARM_STATE.key, log.arm_pose),
         (topics.ACQUISITION.key, log.acquisition),
         (topics.STEWART_MEASURED.key, log.stewart),
