@@ -1,16 +1,20 @@
 """A scan across three hosts: network namespaces with veth links made by this test, a Zenoh router
 on the first, nodes spread over all three; the 4D cloud equals the single-host scan's."""
 
+import json
 import os
 import shutil
 import subprocess
 import sys
+import time
 import uuid
+from contextlib import contextmanager
 
 import pytest
 
 from prospect_flow import topics
 from prospect_flow.launch import run_scan
+from prospect_flow.messages import pb
 from prospect_flow.recording import RecordingReader
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
@@ -48,36 +52,49 @@ def hosts():
             subprocess.run(["ip", "netns", "del", n], capture_output=True, timeout=30)
 
 
-def test_scan_over_three_hosts_equals_the_single_host_scan(hosts, tmp_path):
-    h1, h2, h3 = hosts
-    router = subprocess.Popen(["ip", "netns", "exec", h1, sys.executable, "-m", "prospect_flow.cli", "router",
-                               "--listen", "tcp/10.251.1.1:7447", "--listen", "tcp/10.251.2.1:7447"],
+ROUTER = "tcp/10.251.1.1:7447"
+
+
+def _in(ns: str, *args: str) -> list[str]:
+    """`prospect ARGS` run on host `ns`."""
+    return ["ip", "netns", "exec", ns, sys.executable, "-m", "prospect_flow.cli", *args]
+
+
+@contextmanager
+def _router(h1: str, *extra: str):
+    """A Zenoh router on h1, reachable from h2 and h3 on their own links."""
+    router = subprocess.Popen(_in(h1, "router", "--listen", ROUTER, "--listen", "tcp/10.251.2.1:7447", *extra),
                               stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
         for line in router.stderr:
             if "router up" in line:
                 break
-        scan = subprocess.run(
-            ["ip", "netns", "exec", h2, sys.executable, "-m", "prospect_flow.cli", "scan", "--scene", "checker",
-             "--voxel", "0.06", "--camera-scale", "0.25", "--out", str(tmp_path / "multi"),
-             "--connect", "tcp/10.251.1.1:7447",
-             "--launch-prefix", f"sim=ip netns exec {h3}", "--launch-prefix", f"annotator=ip netns exec {h3}"],
-            capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
-        )
-        assert scan.returncode == 0, scan.stderr[-3000:]
+        yield router
     finally:
         router.terminate()
         router.wait(timeout=20)
-    # the sim and annotator (h3) reached the sequencer and recorder (h2) only through the router (h1)
-    single = run_scan(tmp_path / "single", scene="checker", voxel_m=0.06, camera_scale=0.25, in_process=True,
-                      view=False, log=lambda s: None)
 
-    def clouds(path):
-        with RecordingReader(path) as r:
-            return [m.envelope.payload for m in r.messages([topics.SPECTRAL_CLOUD.key])]
 
-    multi = clouds(tmp_path / "multi" / "scan.mcap")
-    assert len(multi) == 1 and multi == clouds(single.recording)
+def _scan_under_way(h2: str, h3: str, out, *extra: str) -> subprocess.Popen:
+    """A boulder scan on h2 with the sim on h3, returned once three acquisitions are recorded."""
+    scan = subprocess.Popen(
+        _in(h2, "scan", "--scene", "boulder", "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out),
+            "--connect", ROUTER, *extra, "--launch-prefix", f"sim=ip netns exec {h3}"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while _acquisitions_so_far(out / "scan.mcap") < 3:
+        assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
+        time.sleep(0.1)
+    return scan
+
+
+def _cut_sim_host(h1: str, seconds: float) -> None:
+    """Take h3's link down at the router for `seconds` (the outage itself), then bring it back."""
+    links = subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True, check=True).stdout
+    link = next(n for n in links.split("\n") if "a2@" in n).split(":")[1].strip().split("@")[0]
+    _ip("-n", h1, "link", "set", link, "down")
+    time.sleep(seconds)
+    _ip("-n", h1, "link", "set", link, "up")
 
 
 def _acquisitions_so_far(path) -> int:
@@ -99,44 +116,47 @@ def _acquisitions_so_far(path) -> int:
     return n
 
 
-def test_link_loss_between_hosts_loses_and_duplicates_nothing(hosts, tmp_path):
-    import time
-
-    from prospect_flow.messages import pb
-
-    h1, h2, h3 = hosts
-    router = subprocess.Popen(["ip", "netns", "exec", h1, sys.executable, "-m", "prospect_flow.cli", "router",
-                               "--listen", "tcp/10.251.1.1:7447", "--listen", "tcp/10.251.2.1:7447"],
-                              stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    out = tmp_path / "lossy"
-    try:
-        for line in router.stderr:
-            if "router up" in line:
-                break
-        scan = subprocess.Popen(
-            ["ip", "netns", "exec", h2, sys.executable, "-m", "prospect_flow.cli", "scan", "--scene", "boulder",
-             "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out), "--connect", "tcp/10.251.1.1:7447",
-             "--launch-prefix", f"sim=ip netns exec {h3}"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + 120
-        while _acquisitions_so_far(out / "scan.mcap") < 3:  # the scan is under way
-            assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
-            time.sleep(0.1)
-        link = next(n for n in subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True,
-                                              check=True).stdout.split("\n") if "a2@" in n).split(":")[1].strip()
-        _ip("-n", h1, "link", "set", link.split("@")[0], "down")  # the sim's host drops off the network
-        time.sleep(3.0)  # the outage itself
-        _ip("-n", h1, "link", "set", link.split("@")[0], "up")
-        stdout, stderr = scan.communicate(timeout=240)
-        assert scan.returncode in (0, 3), stderr[-3000:]
-    finally:
-        router.terminate()
-        router.wait(timeout=20)
-    with RecordingReader(out / "scan.mcap") as r:
+def _log(path):
+    """Acquisition ids, scan events, health messages and when the sim's heartbeats arrived."""
+    with RecordingReader(path) as r:
         acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
         events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
         health = [m.envelope.decode() for m in r.messages([topics.HEALTH.key])]
         sim_arrivals = [m.log_time_ns for m in r.messages([topics.HEALTH.key_for("sim")])]
+    return acquisitions, events, health, sim_arrivals
+
+
+def test_scan_over_three_hosts_equals_the_single_host_scan(hosts, tmp_path):
+    h1, h2, h3 = hosts
+    with _router(h1):
+        scan = subprocess.run(
+            _in(h2, "scan", "--scene", "checker", "--voxel", "0.06", "--camera-scale", "0.25",
+                "--out", str(tmp_path / "multi"), "--connect", ROUTER,
+                "--launch-prefix", f"sim=ip netns exec {h3}", "--launch-prefix", f"annotator=ip netns exec {h3}"),
+            capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+        )
+        assert scan.returncode == 0, scan.stderr[-3000:]
+    # the sim and annotator (h3) reached the sequencer and recorder (h2) only through the router (h1)
+    single = run_scan(tmp_path / "single", scene="checker", voxel_m=0.06, camera_scale=0.25, in_process=True,
+                      view=False, log=lambda s: None)
+
+    def clouds(path):
+        with RecordingReader(path) as r:
+            return [m.envelope.payload for m in r.messages([topics.SPECTRAL_CLOUD.key])]
+
+    multi = clouds(tmp_path / "multi" / "scan.mcap")
+    assert len(multi) == 1 and multi == clouds(single.recording)
+
+
+def test_link_loss_between_hosts_loses_and_duplicates_nothing(hosts, tmp_path):
+    h1, h2, h3 = hosts
+    out = tmp_path / "lossy"
+    with _router(h1):
+        scan = _scan_under_way(h2, h3, out)
+        _cut_sim_host(h1, 3.0)  # the sim's host drops off the network
+        stdout, stderr = scan.communicate(timeout=240)
+        assert scan.returncode in (0, 3), stderr[-3000:]
+    acquisitions, events, health, sim_arrivals = _log(out / "scan.mcap")
     assert acquisitions == sorted(set(acquisitions)) and len(acquisitions) > 3  # no duplicate, no reordering
     assert pb.SCAN_FINISHED in [e.state for e in events]  # the link came back and the scan went on to the end
     # the recorder heard nothing from the sim's host for the outage (its heartbeats arrived late, together)
@@ -149,46 +169,16 @@ def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp
     """The sim's host is cut off longer than Zenoh's lease (2 s here): its session drops, the
     sequencer waits for it, it reconnects by itself and the scan goes on; what was lost in the
     outage shows up as sequence gaps on the health topic."""
-    import json
-    import time
-
-    from prospect_flow.messages import pb
-
     h1, h2, h3 = hosts
     lease = tmp_path / "lease.json5"
     lease.write_text(json.dumps({"transport": {"link": {"tx": {"lease": 2000, "keep_alive": 4}}}}))
-    router = subprocess.Popen(["ip", "netns", "exec", h1, sys.executable, "-m", "prospect_flow.cli", "router",
-                               "--listen", "tcp/10.251.1.1:7447", "--listen", "tcp/10.251.2.1:7447",
-                               "--zenoh-config", str(lease)],
-                              stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     out = tmp_path / "cut"
-    try:
-        for line in router.stderr:
-            if "router up" in line:
-                break
-        scan = subprocess.Popen(
-            ["ip", "netns", "exec", h2, sys.executable, "-m", "prospect_flow.cli", "scan", "--scene", "boulder",
-             "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out), "--connect", "tcp/10.251.1.1:7447",
-             "--zenoh-config", str(lease), "--launch-prefix", f"sim=ip netns exec {h3}"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-        deadline = time.monotonic() + 120
-        while _acquisitions_so_far(out / "scan.mcap") < 3:
-            assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
-            time.sleep(0.1)
-        link = next(n for n in subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True,
-                                              check=True).stdout.split("\n") if "a2@" in n).split(":")[1].strip()
-        _ip("-n", h1, "link", "set", link.split("@")[0], "down")
-        time.sleep(6.0)  # the outage: three leases
-        _ip("-n", h1, "link", "set", link.split("@")[0], "up")
+    with _router(h1, "--zenoh-config", str(lease)):
+        scan = _scan_under_way(h2, h3, out, "--zenoh-config", str(lease))
+        _cut_sim_host(h1, 6.0)  # three leases
         stdout, stderr = scan.communicate(timeout=240)
         assert scan.returncode == 0, stderr[-3000:]
-    finally:
-        router.terminate()
-        router.wait(timeout=20)
-    with RecordingReader(out / "scan.mcap") as r:
-        acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
-        events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
-        health = [m.envelope.decode() for m in r.messages([topics.HEALTH.key])]
+    acquisitions, events, health, _ = _log(out / "scan.mcap")
     assert acquisitions == sorted(set(acquisitions))
     reasons = [e.reason for e in events]
     assert any("sim stopped answering" in r for r in reasons) and any("sim is back" in r for r in reasons)
