@@ -108,6 +108,11 @@ class NodeLaunch:
     name: str
     params: Mapping[str, str] = field(default_factory=dict)
 
+    def cli_args(self, seed: int) -> list[str]:
+        """`prospect node ...` arguments that start this node."""
+        sets = [a for k, v in self.params.items() for a in ("--set", f"{k}={v}")]
+        return ["node", self.name, "--seed", str(seed), *sets]
+
 
 class InProcessGroup:
     """The recorder and the nodes on one deterministic in-process bus (`--in-process`)."""
@@ -177,9 +182,7 @@ class ProcessGroup:
         self._start("recorder", ["record", str(recording), *zenoh_args], env, prefixes.get("recorder", ()))
         try:
             for launch in nodes:
-                sets = [a for k, v in launch.params.items() for a in ("--set", f"{k}={v}")]
-                args = ["node", launch.name, "--seed", str(seed), *sets, *zenoh_args]
-                self._start(launch.name, args, env, prefixes.get(launch.name, ()))
+                self._start(launch.name, [*launch.cli_args(seed), *zenoh_args], env, prefixes.get(launch.name, ()))
             self.bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", len(self.procs), timeout_s=ready_s)
             deadline = time.monotonic() + ready_s
             wanted = [topics.NODE_INFO.key_for(n.name) for n in nodes]

@@ -37,19 +37,30 @@ def _watch(bus, done_after: int):
     return done, aborted, finished, resumed
 
 
+def _kill_sim_mid_scan(group: ProcessGroup, after: int):
+    """Start the scan, SIGKILL the sim once `after` viewpoints are done; returns the sim and the events."""
+    events = _watch(group.bus, after)
+    group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
+    assert events[0].wait(60)
+    sim = group.process("sim")
+    sim.send_signal(signal.SIGKILL)
+    sim.wait(10)
+    return sim, events
+
+
+def _cloud_recorded(group: ProcessGroup) -> bool:
+    cloud = threading.Event()
+    group.bus.subscribe(topics.SPECTRAL_CLOUD.key, lambda e: cloud.set())
+    return cloud.wait(20) or bool(group.counts().get(topics.SPECTRAL_CLOUD.key, 0))
+
+
 def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_path, zenoh_port):
     recording = tmp_path / "scan.mcap"
     nodes = _nodes(resume_timeout=3)
     with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
-        done, aborted, _, _ = _watch(group.bus, 3)
-        group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
-        assert done.wait(60)
-        sim = group.process("sim")
-        sim.send_signal(signal.SIGKILL)
+        sim, (_, aborted, _, _) = _kill_sim_mid_scan(group, 3)
         assert aborted.wait(30), "the sequencer never noticed the dead device node"
-        cloud = threading.Event()
-        group.bus.subscribe(topics.SPECTRAL_CLOUD.key, lambda e: cloud.set())
-        assert cloud.wait(20) or group.counts().get(topics.SPECTRAL_CLOUD.key, 0)
+        assert _cloud_recorded(group)
         group.pump()
         assert group.reported == {sim}
     with RecordingReader(recording) as r:  # the recording stays valid
@@ -74,23 +85,15 @@ def test_scan_resumes_when_the_device_node_comes_back(tmp_path, zenoh_port):
     recording = tmp_path / "scan.mcap"
     nodes = _nodes(resume_timeout=60)
     with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
-        done, aborted, finished, resumed = _watch(group.bus, 2)
-        group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
-        assert done.wait(60)
-        sim = group.process("sim")
-        sim.send_signal(signal.SIGKILL)
-        sim.wait(10)
+        sim, (_, aborted, finished, resumed) = _kill_sim_mid_scan(group, 2)
         launch = next(n for n in nodes if n.name == "sim")
-        sets = [a for k, v in launch.params.items() for a in ("--set", f"{k}={v}")]
         env = {**os.environ, "PROSPECT_ZENOH_PORT": str(group.port)}
-        again = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", "node", "sim", "--seed", "0", *sets],
+        again = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", *launch.cli_args(0)],
                                  env=env, stdin=subprocess.DEVNULL)  # `prospect node sim` restarted by hand
         try:
             assert resumed.wait(60), "the scan did not resume"
             assert finished.wait(120) and not aborted.is_set()
-            cloud = threading.Event()
-            group.bus.subscribe(topics.SPECTRAL_CLOUD.key, lambda e: cloud.set())
-            assert cloud.wait(20) or group.counts().get(topics.SPECTRAL_CLOUD.key, 0)
+            assert _cloud_recorded(group)
             group.pump()
             assert group.reported == {sim}  # the killed one; the restarted one is not the group's
         finally:
