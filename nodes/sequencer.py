@@ -232,17 +232,9 @@ class Sequencer(Node):
         target.header.CopyFrom(header)
         to_pose(translation, rotation, out=target.pose)
         acq = header.acquisition_id
-        seen: dict[str, object] = {}
 
-        def accept(t, m) -> bool:
-            if t not in (KINEMATICS_EVENTS, topics.STEWART_MEASURED.key) or m.header.acquisition_id != acq:
-                return False
-            if t == KINEMATICS_EVENTS:
-                seen["refused"] = m
-                return True
-            if t == topics.STEWART_MEASURED.key and "refused" not in seen:
-                return True
-            return False
+        def accept(t, m) -> bool:  # the first of: the measured pose, or the kinematics node's refusal
+            return t in (KINEMATICS_EVENTS, topics.STEWART_MEASURED.key) and m.header.acquisition_id == acq
 
         return Step([(topics.STEWART_TARGET.key, target)], accept, what="platform pose",
                     depends_on=(topics.STEWART_MEASURED.key, topics.SERVO_STATE.key))

@@ -216,7 +216,7 @@ class _Progress:
         self.bar.start()
         self.task = self.bar.add_task("viewpoints", total=total)
 
-    def advance(self, done: bool) -> None:
+    def advance(self) -> None:
         if self.task is not None:
             self.bar.advance(self.task)
 

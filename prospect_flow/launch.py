@@ -366,7 +366,7 @@ def run_scan(
         if msg.state == pb.SCAN_ACQUIRING and progress is not None:
             progress.start(int(msg.reason.split()[0]) if msg.reason else 0)
         elif msg.state in (pb.SCAN_VIEWPOINT_DONE, pb.SCAN_VIEWPOINT_SKIPPED) and progress is not None:
-            progress.advance(msg.state == pb.SCAN_VIEWPOINT_DONE)
+            progress.advance()
         elif msg.state in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):
             result.finished = msg.state == pb.SCAN_FINISHED
             if msg.state == pb.SCAN_ABORTED:

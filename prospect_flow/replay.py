@@ -138,22 +138,22 @@ def verify(recorded: str | Path, replayed: str | Path, patterns: Sequence[str]) 
 
     a, b = streams(Path(recorded)), streams(Path(replayed))
     compared: Counter = Counter()
-    first: Divergence | None = None
+    found: list[Divergence] = []  # the first per topic; the earliest of them is reported
     for topic in sorted(set(a) | set(b)):
         left, right = a.get(topic, []), b.get(topic, [])
         for i, (x, y) in enumerate(zip(left, right, strict=False)):
             if x.payload != y.payload or x.stamp_ns != y.stamp_ns:
                 what = "payload differs" if x.payload != y.payload else f"stamp {x.stamp_ns} != {y.stamp_ns}"
-                d = Divergence(topic, i, x.stamp_ns, what)
-                first = d if first is None or d.stamp_ns < first.stamp_ns else first
+                found.append(Divergence(topic, i, x.stamp_ns, what))
                 break
             compared[topic] += 1
         else:
             if len(left) != len(right):
                 i = min(len(left), len(right))
                 stamp = (left[i] if len(left) > i else right[i]).stamp_ns
-                d = Divergence(topic, i, stamp, f"recorded {len(left)} messages, replay produced {len(right)}")
-                first = d if first is None or d.stamp_ns < first.stamp_ns else first
+                detail = f"recorded {len(left)} messages, replay produced {len(right)}"
+                found.append(Divergence(topic, i, stamp, detail))
+    first = min(found, key=lambda d: d.stamp_ns, default=None)
     if not compared and first is None:
         raise ReplayError(f"nothing to verify: no message on {', '.join(patterns)} in either recording")
     return first, compared

@@ -51,6 +51,12 @@ class Dispatcher:
             self._wake.set()
         return True
 
+    def run_now(self, handler: Callable[[Any], None], item: Any) -> None:
+        """Handle `item` on the calling thread, beside the queue (urgent inputs), counted and guarded."""
+        self.received += 1
+        if self._guarded(handler, item):
+            self.processed += 1
+
     def submit_control(self, fn: Callable[[], None]) -> None:
         """Queue a control job (a query reply, a flush); never dropped, runs in FIFO order."""
         self._queue.append((_call, fn))

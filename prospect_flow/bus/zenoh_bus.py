@@ -82,6 +82,19 @@ class ZenohConfig:
         return cfg
 
 
+def to_envelope(sample, schemas: dict[str, str]) -> Envelope:
+    """A Zenoh sample as an Envelope; `schemas` caches encoding -> schema name (per subscription)."""
+    try:
+        stamp, seq, source = ATTACHMENT.unpack(sample.attachment.to_bytes())
+    except (AttributeError, struct.error):
+        stamp, seq, source = 0, 0, 0  # a foreign publisher: the handler sees stamp 0
+    encoding = str(sample.encoding)
+    schema = schemas.get(encoding)
+    if schema is None:
+        schema = schemas[encoding] = codec.schema_from_encoding(encoding) or ""
+    return Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq, source)
+
+
 class ZenohBus:
     """Publish/subscribe/query over one Zenoh session; handlers run on one worker thread."""
 
@@ -164,7 +177,6 @@ class ZenohBus:
             return self._declared(self.session.declare_subscriber(pattern, self._urgent(handler)))
         d = self.dispatcher
         queue, wake, capacity = d._queue, d._wake, d.capacity
-        unpack = ATTACHMENT.unpack
         schemas: dict[str, str] = {}
 
         def on_sample(sample) -> None:
@@ -172,31 +184,17 @@ class ZenohBus:
             if len(queue) >= capacity:
                 d.dropped += 1
                 return
-            try:
-                stamp, seq, source = unpack(sample.attachment.to_bytes())
-            except (AttributeError, struct.error):
-                stamp, seq, source = 0, 0, 0  # a foreign publisher: the handler sees stamp 0
-            encoding = str(sample.encoding)
-            schema = schemas.get(encoding)
-            if schema is None:
-                schema = schemas[encoding] = codec.schema_from_encoding(encoding) or ""
-            queue.append((handler, Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq,
-                                            source)))
+            queue.append((handler, to_envelope(sample, schemas)))
             if d._sleeping:
                 wake.set()
 
         return self._declared(self.session.declare_subscriber(pattern, on_sample))
 
     def _urgent(self, handler: Handler):
+        schemas: dict[str, str] = {}
+
         def on_sample(sample) -> None:
-            try:
-                stamp, seq, source = ATTACHMENT.unpack(sample.attachment.to_bytes())
-            except (AttributeError, struct.error):
-                stamp, seq, source = 0, 0, 0
-            env = Envelope(str(sample.key_expr), codec.schema_from_encoding(str(sample.encoding)) or "",
-                           sample.payload.to_bytes(), stamp, seq, source)
-            self.dispatcher.received += 1
-            self.dispatcher._guarded(handler, env)
+            self.dispatcher.run_now(handler, to_envelope(sample, schemas))
 
         return on_sample
 
