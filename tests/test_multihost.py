@@ -183,4 +183,7 @@ def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp
     reasons = [e.reason for e in events]
     assert any("sim stopped answering" in r for r in reasons) and any("sim is back" in r for r in reasons)
     assert events[-1].state == pb.SCAN_FINISHED
-    assert max(h.gaps for h in health if h.source == "sequencer") > 0  # the lost samples were counted
+    # the lost samples were counted: by whichever side missed them (the sim misses the sequencer's
+    # requests sent while it was cut off; the sequencer misses the sim's heartbeats, unless Zenoh
+    # held them until the link came back)
+    assert max(h.gaps for h in health if h.source in ("sequencer", "sim", "kinematics")) > 0
