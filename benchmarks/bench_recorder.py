@@ -23,9 +23,9 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from prospect_flow import topics
-from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
-from prospect_flow.launch import free_port, sync
-from prospect_flow.recording import RecordConfig, Recorder
+from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
+from prospect_flow.runtime.recording import RecordConfig, Recorder
+from prospect_flow.runtime.supervisor import free_port, sync
 
 SIZES = {"100B": (100, 200_000), "1KB": (1024, 200_000), "64KB": (64 * 1024, 4_000), "4MB": (4 * 1024 * 1024, 40)}
 TOPIC = "prospect/bench/payload"
@@ -34,8 +34,8 @@ SCHEMA = "prospect.NdArray"
 PUBLISHER = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from prospect_flow.bus.base import Envelope
-    from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
+    from prospect_flow.runtime.bus.base import Envelope
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
     from prospect_flow.messages import pb, to_ndarray
     port, size, n = map(int, sys.argv[1:4])
     rng = np.random.default_rng(0)
@@ -95,8 +95,8 @@ def recorder_over_zenoh(path: Path, size: int, n: int) -> tuple[float, int]:
 
 def replay_max_speed(path: Path) -> tuple[float, float, int]:
     """play() of a recording into a live recorder in another process vs plain reading of the file."""
-    from prospect_flow.recording import RecordingReader
-    from prospect_flow.replay import play
+    from prospect_flow.runtime.recording import RecordingReader
+    from prospect_flow.runtime.replay import play
 
     with RecordingReader(path) as r:
         t0 = time.perf_counter()
@@ -105,7 +105,7 @@ def replay_max_speed(path: Path) -> tuple[float, float, int]:
     port = free_port()
     env = {**os.environ, "PROSPECT_ZENOH_PORT": str(port)}
     with tempfile.TemporaryDirectory() as tmp:
-        rec = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", "record", f"{tmp}/re.mcap"], env=env,
+        rec = subprocess.Popen([sys.executable, "-m", "prospect_flow", "record", f"{tmp}/re.mcap"], env=env,
                                stderr=subprocess.PIPE, text=True)
         for line in rec.stderr:
             if "recording" in line:

@@ -17,10 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from prospect_flow.launch import free_port, run_scan
-from prospect_flow.node import load_node
-from prospect_flow.recording import RecordingReader
-from prospect_flow.replay import node_specs, reprocess
+from prospect_flow.apps.graph import reprocess_recording
+from prospect_flow.apps.scan import run_scan
+from prospect_flow.runtime.supervisor import free_port
 
 
 def main() -> None:
@@ -35,10 +34,8 @@ def main() -> None:
             res = run_scan(out, view=False, log=lambda s: None)
             walls.append(res.wall_s)
             sims.append(res.sim_duration_s)
-            with RecordingReader(res.recording) as r:
-                specs = node_specs(["planner", "calibrator", "annotator"], r.node_infos(), registry=load_node)
-            t = time.perf_counter()
-            reprocess(res.recording, out / "re.mcap", specs)
+            t = time.perf_counter()  # the nodes rebuilt from the recording's scan document, then reprocessed
+            reprocess_recording(res.recording, out / "re.mcap", ["planner", "calibrator", "annotator"])
             replays.append(time.perf_counter() - t)
             print(f"run {i}: {res.done}/{res.planned} viewpoints, {res.sim_duration_s:.1f} s simulated, "
                   f"{res.wall_s:.1f} s wall, reprocessing {replays[-1]:.2f} s", flush=True)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prospect_flow.errors import UnreachablePoseError
+from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.sim import PartKind, SimRig, SimRigConfig, build_scene
 
 
@@ -40,7 +41,7 @@ def bench_scene(name: str, cfg: Config) -> None:
     scene = build_scene(name, n_points=cfg.points, seed=cfg.seed)
     build = time.perf_counter() - t
     t = time.perf_counter()
-    rig = SimRig(SimRigConfig(scene=name, n_points=cfg.points, seed=cfg.seed))
+    rig = SimRig(SimRigConfig(scene=name, n_points=cfg.points, seed=cfg.seed), geometry=StewartGeometry.prospect())
     rig_s = time.perf_counter() - t
     rng = np.random.default_rng(cfg.seed)
     upward = np.flatnonzero((scene.part == PartKind.OBJECT) & (scene.normals[:, 2] > 0.8))
@@ -90,7 +91,7 @@ def bench_scene(name: str, cfg: Config) -> None:
     print(f"  spectrum, same pose (footprint cached)                       median {median_ms(repeat):7.2f} ms")
     print(f"  ToF reading (3 sensors × 19 rays)                            median {median_ms(tof):7.2f} ms")
     print(f"  arm move (UR3 IK)                                            median {median_ms(moves):7.2f} ms")
-    c = rig.config.camera
+    c = rig.camera
     print(
         f"  depth frame {c.width}×{c.height} ({cloud.shape[0]:,} points)                   "
         f"median {median_ms(frames):7.2f} ms"

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
 from prospect_flow.planning.viewpoints import PlanConfig, plan_from_raw
 from prospect_flow.spectral.association import ConeAssociator, cone_triangulation, delaunay_reference
@@ -166,17 +167,12 @@ def planning(cfg: Config, rng: np.random.Generator) -> None:
 
     raw = raw_scene(cfg.points, rng)
     pre = PreprocessConfig(crop_min_m=(-0.6, -0.6, -0.05), crop_max_m=(0.6, 0.6, 0.6))
-    try:
-        import prospect_flow.kinematics.stewart  # noqa: F401
-
-        reachable, judge = None, "Stewart IK"
-    except ImportError:
-        reachable, judge = (lambda t, r: np.ones(len(t), dtype=bool)), "accept-all (no kinematics module)"
-    print(f"\n[planning] {len(raw):,}-point raw scene, voxel 1 cm, reachability: {judge}")
+    geometry = StewartGeometry.prospect()
+    print(f"\n[planning] {len(raw):,}-point raw scene, voxel 1 cm, reachability: the published Stewart IK")
     for mode in ("normal", "three-axis", "no-rotation"):
         plan_cfg = PlanConfig.from_mapping({"mode": mode})
         t0 = time.perf_counter()
-        clean, plan = plan_from_raw(raw, preprocess_config=pre, config=plan_cfg, reachable=reachable)
+        clean, plan = plan_from_raw(raw, geometry=geometry, preprocess_config=pre, config=plan_cfg)
         total = time.perf_counter() - t0
         t0 = time.perf_counter()
         preprocess(raw, config=pre)

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import psutil
 
-from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
-from prospect_flow.launch import free_port
-from prospect_flow.recording import info
-from prospect_flow.replay import play
+from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
+from prospect_flow.runtime.recording import info
+from prospect_flow.runtime.replay import play
+from prospect_flow.runtime.supervisor import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,7 +41,7 @@ def main() -> None:
     sim_s = src.duration_s
     clock = {t.topic: t.count for t in src.topics}.get("prospect/clock", 0)
     if clock:  # the scan's own simulated duration, from its clock topic
-        from prospect_flow.recording import RecordingReader
+        from prospect_flow.runtime.recording import RecordingReader
 
         with RecordingReader(args.recording) as r:
             stamps = [m.envelope.stamp_ns for m in r.messages(["prospect/clock"])]
@@ -51,7 +51,7 @@ def main() -> None:
     os.environ["PROSPECT_ZENOH_PORT"] = str(port)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "soak.mcap"
-        rec = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", "record", str(out)],
+        rec = subprocess.Popen([sys.executable, "-m", "prospect_flow", "record", str(out)],
                                stderr=subprocess.PIPE, text=True)
         for line in rec.stderr:
             if "recording" in line:

@@ -14,11 +14,11 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.messages import pb, repeated_array, to_ndarray
 from prospect_flow.messages.geometry import cloud_points, from_pose
-from prospect_flow.node import Node
+from prospect_flow.runtime.node import Node
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
 
-EVENTS = topics.NODE_EVENT.key_for("annotator")
+ERRORS = topics.NODE_ERROR.key_for("annotator")
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,8 +30,8 @@ class Params:
 
 class Annotator(Node):
     name = "annotator"
-    inputs = (topics.OBJECT_CLOUD.key, topics.ACQUISITION.key, topics.SPECTRUM_CALIBRATED.key, topics.SCAN_EVENT.key)
-    outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, EVENTS)
+    inputs = (topics.OBJECT_CLOUD.key, topics.ACQUISITION.key, topics.SPECTRUM_CALIBRATED.key, topics.SCAN_PROGRESS.key)
+    outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, ERRORS)
     Params = Params
 
     def __init__(self, ctx) -> None:
@@ -50,14 +50,12 @@ class Annotator(Node):
             self.associator = ConeAssociator(self.points, na=self.params.na)
             self.cloud = None
             return self._drain()
-        if topic == topics.SCAN_EVENT.key:
+        if topic == topics.SCAN_PROGRESS.key:
             if msg.state not in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):  # an aborted scan keeps its partial cloud
                 return []
             if self.cloud is None:
-                event = pb.ScanEvent(state=pb.SCAN_ERROR, source=self.name,
-                                     reason="scan ended without any associated spectrum: no 4D cloud")
-                event.header.CopyFrom(msg.header)
-                return [(EVENTS, event)]
+                detail = "scan ended without any associated spectrum: no 4D cloud"
+                return [self.error(pb.ERROR_NO_SPECTRAL_CLOUD, detail, msg.header)]
             return [self._cloud_message(msg.header.stamp_ns)]
         key = msg.header.acquisition_id
         if topic == topics.ACQUISITION.key:
@@ -78,9 +76,7 @@ class Annotator(Node):
         tip, rotation = from_pose(acq.probe_pose)
         ranges = np.array([d for d, s in zip(acq.tof_distance_m, acq.tof_status, strict=False) if s == pb.TOF_VALID])
         if ranges.size == 0:
-            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason="no valid ToF range: not associated", source=self.name)
-            event.header.CopyFrom(acq.header)
-            return [(EVENTS, event)]
+            return [self.error(pb.ERROR_NO_VALID_TOF, "no valid ToF range: not associated", acq.header)]
         depth = float(ranges.max()) + self.params.epsilon_m
         indices = self.associator.query(tip, rotation[:, 2], depth)
         wavelengths = repeated_array(spectrum.wavelengths_nm)

@@ -1,31 +1,24 @@
-"""Arm node: the robot arm of the rig config's [arm] backend (a UR arm over RTDE, or sim).
+"""Arm node: the robot arm of the scan document's [arm] backend (a UR arm over RTDE, or sim).
 
 ArmCommand -> the tool frame moved (speed and acceleration limits from the config), ArmState with
 the measured pose, or the reason it was refused. An e-stop calls stop() at once and refuses every
 command until released; any fault stops the arm too. Closing stops it and the RTDE script.
 
-    prospect node arm --set rig=rig.toml
+    prospect node arm --config scan.toml
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from prospect_flow.nodes.devices import ArmHandler, DeviceNode, Handlers
 
-from nodes.devices import ArmHandler, DeviceNode, Handlers
 from prospect_flow import topics
-
-
-@dataclass(frozen=True, slots=True)
-class Params:
-    rig: str = ""  # rig config TOML (config/rig.example.toml); empty: every device simulated
 
 
 class ArmNode(DeviceNode):
     name = "arm"
     inputs = (topics.ARM_COMMAND.key, topics.ESTOP.key)
     urgent_inputs = (topics.ESTOP.key,)  # stops a move in progress (URArm.stop() is thread-safe)
-    outputs = (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.NODE_EVENT.key_for("arm"))
-    Params = Params
+    outputs = (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.NODE_ERROR.key_for("arm"))
 
     def bind(self) -> Handlers:
         self.handler = ArmHandler(self.backend.device, self.clock, self.estop)

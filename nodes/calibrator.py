@@ -3,7 +3,7 @@
 Joins by ids, never by arrival order: references are keyed by (scan id, integration time), and a
 sample that arrives before its references is held until they are complete. A sample or reference
 that cannot be calibrated (saturated, NaN, axis or integration time mismatch) is reported as a
-scan event with the reason, and the node carries on.
+NodeError with its code, and the node carries on.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from prospect_flow import topics
 from prospect_flow.errors import CalibrationError
 from prospect_flow.messages import pb, repeated_array, set_repeated
-from prospect_flow.node import Node
+from prospect_flow.runtime.node import Node
 from prospect_flow.spectral import calibration as cal
 
 _KINDS = {pb.SPECTRUM_DARK: cal.ReferenceKind.DARK, pb.SPECTRUM_WHITE: cal.ReferenceKind.WHITE}
@@ -38,7 +38,7 @@ def raw_from_message(msg: pb.RawSpectrum) -> cal.RawSpectrum:
 class Calibrator(Node):
     name = "calibrator"
     inputs = (topics.SPECTRUM_RAW.key,)
-    outputs = (topics.SPECTRUM_REFERENCE.key, topics.SPECTRUM_CALIBRATED.key, topics.NODE_EVENT.key_for("calibrator"))
+    outputs = (topics.SPECTRUM_REFERENCE.key, topics.SPECTRUM_CALIBRATED.key, topics.NODE_ERROR.key_for("calibrator"))
     Params = Params
 
     def __init__(self, ctx) -> None:
@@ -66,7 +66,7 @@ class Calibrator(Node):
             ref = cal.make_reference([raw_from_message(f) for f in frames], kind=_KINDS[msg.kind],
                                      reference_id=ref_id, min_captures=self.params.captures)
         except CalibrationError as e:
-            return [self._event(last, f"reference {ref_id} refused: {e}")]
+            return [self.error(pb.ERROR_REFERENCE_REFUSED, f"reference {ref_id} refused: {e}", last.header)]
         out = pb.ReferenceSpectrum(kind=msg.kind, reference_id=ref.reference_id,
                                    integration_time_us=ref.integration_time_us, captures=ref.capture_count)
         out.header.CopyFrom(last.header)
@@ -86,15 +86,10 @@ class Calibrator(Node):
         try:
             result = cal.calibrate(raw_from_message(sample), dark, white)
         except CalibrationError as e:
-            return self._event(sample, str(e))
+            return self.error(pb.ERROR_CALIBRATION_FAILED, str(e), sample.header)
         out = pb.CalibratedSpectrum(integration_time_us=result.integration_time_us, dark_id=result.dark_id,
                                     white_id=result.white_id)
         out.header.CopyFrom(sample.header)
         set_repeated(out.reflectance, result.reflectance)
         out.wavelengths_nm.extend(sample.wavelengths_nm)
         return topics.SPECTRUM_CALIBRATED.key, out
-
-    def _event(self, msg: pb.RawSpectrum, reason: str):
-        event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source=self.name)
-        event.header.CopyFrom(msg.header)
-        return topics.NODE_EVENT.key_for(self.name), event

@@ -13,7 +13,8 @@ import numpy as np
 
 from prospect_flow import topics
 from prospect_flow.messages import pb, set_repeated
-from prospect_flow.node import Node
+from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.node import Node
 
 H, C, KB = 6.626e-34, 2.998e8, 1.381e-23
 
@@ -40,7 +41,6 @@ def target_reflectance(wl_nm: np.ndarray, iron_fraction: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    scan_id: str = "demo"
     period_ms: int = 50
     references: int = 10
     samples: int = 40
@@ -61,6 +61,7 @@ class DemoSpectrometer(Node):
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
         p = self.params
+        self.scan_id = node_document(ctx).scan.id
         self.wavelengths = wavelength_axis(p.bands)
         self.response = halogen(self.wavelengths) * np.exp(-0.5 * ((self.wavelengths - 750.0) / 260.0) ** 2)
         self.plan = [pb.SPECTRUM_DARK] * p.references + [pb.SPECTRUM_WHITE] * p.references
@@ -103,7 +104,7 @@ class DemoSpectrometer(Node):
             capture_index=index if kind != pb.SPECTRUM_SAMPLE else 0,
         )
         msg.header.stamp_ns = stamp_ns
-        msg.header.scan_id = p.scan_id
+        msg.header.scan_id = self.scan_id
         msg.header.acquisition_id = index + 1
         set_repeated(msg.counts, np.round(counts, 1))
         set_repeated(msg.wavelengths_nm, self.wavelengths)

@@ -15,12 +15,12 @@ import numpy as np
 from google.protobuf.message import Message
 
 from prospect_flow import topics
-from prospect_flow.clock import Clock, WallClock
 from prospect_flow.drivers.protocols import Arm, DepthCamera, ServoBus, Spectrometer, ToFLampBoard
-from prospect_flow.errors import DriverError, KinematicsError, ProspectError
+from prospect_flow.errors import DriverError, GoalRefusedError, KinematicsError, ProspectError
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
-from prospect_flow.node import Node
+from prospect_flow.runtime.clock import Clock, WallClock
+from prospect_flow.runtime.node import Node, NoParams
 
 log = logging.getLogger(__name__)
 
@@ -79,12 +79,15 @@ class ServoHandler:
 
     def on_command(self, cmd: pb.ServoCommand) -> list[Reply]:
         if self.estop.engaged:
-            return [self._event(cmd.header, f"servo command {cmd.command_id} refused: e-stop ({self.estop.reason})")]
+            return [self._event(cmd.header, f"servo command {cmd.command_id} refused: e-stop ({self.estop.reason})",
+                                pb.ERROR_ESTOP)]
         try:
             self.backend.write_goal_ticks(np.asarray(cmd.goal_ticks, dtype=np.int64))
             if self.settle is not None:
                 self.settle()
             return [self._state(cmd.header, cmd.command_id)]
+        except GoalRefusedError as e:
+            return [self._event(cmd.header, f"servo command {cmd.command_id} refused: {e}", pb.ERROR_GOAL_REFUSED)]
         except (DriverError, KinematicsError) as e:
             return [self._event(cmd.header, f"servo command {cmd.command_id} failed: {e}")]
 
@@ -97,9 +100,9 @@ class ServoHandler:
         set_repeated(state.hardware_error, self.backend.read_hardware_errors())
         return topics.SERVO_STATE.key, state
 
-    def _event(self, header: pb.Header, reason: str) -> Reply:
-        event = _stamped(pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source="servo"), header, self.clock)
-        return topics.NODE_EVENT.key_for("servo"), event
+    def _event(self, header: pb.Header, reason: str, code: int = pb.ERROR_DEVICE_FAULT) -> Reply:
+        error = _stamped(pb.NodeError(node="servo", code=code, detail=reason), header, self.clock)
+        return topics.NODE_ERROR.key_for("servo"), error
 
 
 class ToFLampHandler:
@@ -107,7 +110,7 @@ class ToFLampHandler:
     dim and red-shifted before), through `wait` (sim time in the sim, a sleep on hardware)."""
 
     def __init__(
-        self, backend: ToFLampBoard, clock: Clock, estop: EStop, *, warmup_s: float = 1.0,
+        self, backend: ToFLampBoard, clock: Clock, estop: EStop, *, warmup_s: float,
         wait: Callable[[int], object] | None = None,
     ) -> None:
         self.backend, self.clock, self.estop = backend, clock, estop
@@ -230,21 +233,23 @@ class CameraHandler:
 class DeviceNode(Node):
     """Base of the one-device nodes (nodes/servo.py, tof_lamp.py, spectrometer.py, arm.py).
 
-    Opens the backend the rig config (``Params.rig``, a TOML path; empty: simulated) names for the
-    device ``name``, binds its handler (``bind``), stamps with the wall clock (a sim backend's own
-    clock), obeys the e-stop, turns a device fault into an event on ``prospect/node/NAME/event``
-    after ``make_safe``, and leaves the device safe in ``close()``.
+    Opens the backend the scan document's rig section names for the device ``name``, binds its
+    handler (``bind``), stamps with the wall clock (a sim backend's own clock), obeys the e-stop,
+    turns a device fault into a NodeError (ERROR_DEVICE_FAULT) on ``prospect/node/NAME/error`` after
+    ``make_safe``, and leaves the device safe in ``close()``.
     """
+
+    Params = NoParams  # the device's settings are the scan document's [servo], [tof_lamp], ... section
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
-        from prospect_flow.rig import RigConfig, load_rig, open_backend
+        from prospect_flow.rig import open_backend
+        from prospect_flow.rig.document import node_document
 
-        self.rig = load_rig(self.params.rig) if self.params.rig else RigConfig()
-        self.backend = open_backend(self.rig, self.name)
+        self.rig = node_document(ctx).rig
+        self.backend = open_backend(self.rig, self.name, seed=ctx.seed)
         self.clock: Clock = self.backend.sim.clock if self.backend.sim is not None else WallClock()
         self.estop = EStop()
-        self.events = topics.NODE_EVENT.key_for(self.name)
         try:
             self.handlers: Handlers = {topics.ESTOP.key: self.estop.on_estop, **self.bind()}
         except BaseException:
@@ -266,18 +271,19 @@ class DeviceNode(Node):
             out = self._safe_after(msg, e)
             if not isinstance(e, ProspectError):
                 raise  # a bug: loud, after the device is safe
-            return [*out, self.event(msg.header, f"{topic} failed: {e}")]
+            return [*out, self.fault(msg.header, f"{topic} failed: {e}")]
 
     def _safe_after(self, request: Message, error: Exception) -> list[Reply]:
         try:
             return self.make_safe(request)
         except ProspectError as e:
             log.error("%s: could not make the device safe after %s: %s", self.name, type(error).__name__, e)
-            return [self.event(request.header, f"could not make the device safe after the fault: {e}")]
+            return [self.fault(request.header, f"could not make the device safe after the fault: {e}")]
 
-    def event(self, header: pb.Header, reason: str) -> Reply:
-        return self.events, _stamped(pb.ScanEvent(state=pb.SCAN_ERROR, reason=reason, source=self.name), header,
-                                     self.clock)
+    def fault(self, header: pb.Header, detail: str) -> Reply:
+        topic, msg = self.error(pb.ERROR_DEVICE_FAULT, detail, header)
+        msg.header.stamp_ns = self.clock.now_ns()
+        return topic, msg
 
     def close(self) -> None:
         """Leave the device safe and release it (idempotent). The host calls this when the node exits."""

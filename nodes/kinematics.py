@@ -2,43 +2,33 @@
 angles -> measured platform pose by FK.
 
 Nothing unreachable and nothing outside the tick window is ever published as a servo command: the
-refusal goes to `prospect/node/kinematics/event` with every failing leg named.
+refusal goes to `prospect/node/kinematics/error` (ERROR_UNREACHABLE_POSE) with every failing leg named.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
 from prospect_flow import topics
 from prospect_flow.errors import KinematicsError
-from prospect_flow.kinematics.stewart import StewartGeometry, forward_kinematics, goal_ticks, inverse_kinematics
+from prospect_flow.kinematics.stewart import forward_kinematics, goal_ticks, inverse_kinematics
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.messages.geometry import frame_transform, from_pose, to_pose
-from prospect_flow.node import Node
+from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.node import Node, NoParams
 
-EVENTS = topics.NODE_EVENT.key_for("kinematics")
-
-
-@dataclass(frozen=True, slots=True)
-class Params:
-    rig: str = ""  # rig config TOML with a [stewart] table; empty: the published PROSPECT geometry
-
-
-def load_geometry(rig: str) -> StewartGeometry:
-    return StewartGeometry.from_toml(rig) if rig else StewartGeometry.prospect()
+ERRORS = topics.NODE_ERROR.key_for("kinematics")
 
 
 class Kinematics(Node):
     name = "kinematics"
     inputs = (topics.STEWART_TARGET.key, topics.SERVO_STATE.key)
-    outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, topics.TF.key, EVENTS)
-    Params = Params
+    outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, topics.TF.key, ERRORS)
+    Params = NoParams  # the geometry and servo calibration are the scan document's [stewart]
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
-        self.geometry = load_geometry(self.params.rig)
+        self.geometry = node_document(ctx).rig.stewart
         self.commands = 0
         self.last_pose: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -58,9 +48,7 @@ class Kinematics(Node):
             result = inverse_kinematics(translation, rotation, self.geometry)
             ticks = goal_ticks(result, self.geometry)
         except KinematicsError as e:
-            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"refused platform pose: {e}", source=self.name)
-            event.header.CopyFrom(target.header)
-            return EVENTS, event
+            return self.error(pb.ERROR_UNREACHABLE_POSE, f"refused platform pose: {e}", target.header)
         self.commands += 1
         cmd = pb.ServoCommand(command_id=self.commands)
         cmd.header.CopyFrom(target.header)
@@ -75,10 +63,7 @@ class Kinematics(Node):
         try:
             translation, rotation = forward_kinematics(angles, self.geometry, guess=self.last_pose)
         except KinematicsError as e:
-            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"no platform pose for the present angles: {e}",
-                                 source=self.name)
-            event.header.CopyFrom(state.header)
-            return EVENTS, event
+            return self.error(pb.ERROR_NO_FK_SOLUTION, f"no platform pose for the present angles: {e}", state.header)
         out = pb.StewartPose()
         out.header.CopyFrom(state.header)
         to_pose(translation, rotation, out=out.pose)

@@ -15,11 +15,12 @@ from prospect_flow.errors import PlanningError
 from prospect_flow.kinematics.chain import tool_rotation
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import cloud_points_in_frame, point_cloud, to_pose
-from prospect_flow.node import Node
 from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
-from prospect_flow.planning.viewpoints import PlanConfig, PlanMode, plan_viewpoints
+from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
+from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.node import Node
 
-EVENTS = topics.NODE_EVENT.key_for("planner")
+ERRORS = topics.NODE_ERROR.key_for("planner")
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,11 +48,18 @@ def _voxel(points: np.ndarray, size: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(size).points)
 
 
+_DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE}
+
+
 class Planner(Node):
     name = "planner"
     inputs = (topics.CAMERA_POINTS.key,)
-    outputs = (topics.OBJECT_CLOUD.key, topics.PLAN.key, EVENTS)
+    outputs = (topics.OBJECT_CLOUD.key, topics.PLAN.key, ERRORS)
     Params = Params
+
+    def __init__(self, ctx) -> None:
+        super().__init__(ctx)
+        self.geometry = node_document(ctx).rig.stewart  # reachability of every viewpoint
 
     def on_message(self, topic, msg):
         p = self.params
@@ -64,14 +72,12 @@ class Planner(Node):
             obj = _voxel(clean.points, p.cloud_voxel_m)
             # the arm point sits the platform's home height above the tip (kinematics.chain), where
             # the paper's Algorithm 1 abstracts the Stewart platform as a 5 cm offset
-            home = PlanConfig().stewart_home_m
+            home = (0.0, 0.0, float(self.geometry.neutral_height))
             config = PlanConfig(voxel_size_m=p.voxel_m, scan_distance_m=p.scan_distance_m, mode=PlanMode(p.mode),
                                 arm_offset_m=home, stewart_home_m=home)
-            plan = plan_viewpoints(obj, config=config)
+            plan = plan_viewpoints(obj, config=config, geometry=self.geometry)
         except (PlanningError, ValueError) as e:
-            event = pb.ScanEvent(state=pb.SCAN_ERROR, reason=f"planning failed: {e}", source=self.name)
-            event.header.CopyFrom(header)
-            return [(EVENTS, event)]
+            return [self.error(pb.ERROR_PLANNING_FAILED, f"planning failed: {e}", header)]
         return [
             (topics.OBJECT_CLOUD.key, point_cloud(obj, stamp_ns=stamp, frame_id=msg.frame_id)),
             (topics.PLAN.key, self._plan_message(plan, header)),
@@ -93,7 +99,8 @@ class Planner(Node):
             to_pose(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i]), out=vp.arm_pose)  # tool frame
             to_pose(plan.stewart_translations_m[i], plan.stewart_rotations[i], out=vp.stewart_pose)
         for d in plan.dropped:
-            vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, reason=str(d.detail or d.reason.value))
+            vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, drop=_DROPS[d.reason],
+                                    detail=str(d.detail or d.reason.value))
             s = plan.downsampled[d.index]
             vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
         return out

@@ -12,28 +12,30 @@ reason. Every path out of a viewpoint, and out of the scan, leaves the lamps off
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from prospect_flow import topics
-from prospect_flow.clock import NS_PER_S
 from prospect_flow.errors import KinematicsError
 from prospect_flow.kinematics.chain import probe_in_base
 from prospect_flow.kinematics.rotations import Pose
+from prospect_flow.kinematics.stewart import neutral_pose
 from prospect_flow.kinematics.tof import match_surface
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
-from prospect_flow.node import Node
+from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.clock import NS_PER_S
+from prospect_flow.runtime.node import Node
 
-KINEMATICS_EVENTS = topics.NODE_EVENT.key_for("kinematics")
-PLANNER_EVENTS = topics.NODE_EVENT.key_for("planner")
+KINEMATICS_ERRORS = topics.NODE_ERROR.key_for("kinematics")
+PLANNER_ERRORS = topics.NODE_ERROR.key_for("planner")
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    scan_id: str = "scan"
     integration_time_us: int = 10_000
     references: int = 10  # captures per dark/white reference (paper: median of 10)
     target_offset_m: float = 0.03  # fiber tip to surface along the normal (paper: 3 cm)
@@ -48,15 +50,23 @@ class Params:
 
 
 class StepFailed(Exception):
-    """A step of one viewpoint failed: the viewpoint is skipped with this reason."""
+    """A step of one viewpoint failed: the viewpoint is skipped with this reason (a SkipReason)."""
+
+    def __init__(self, reason: int, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
 
 
 class DeviceLost(StepFailed):
     """The node that answers a step stopped sending heartbeats: wait for it, then retry."""
 
-    def __init__(self, node: str, what: str) -> None:
-        super().__init__(f"{node} stopped answering (waiting for {what})")
+    def __init__(self, node: str, what: str, detail: str = "") -> None:
+        super().__init__(pb.SKIP_DEVICE_LOST, detail or f"{node} stopped answering (waiting for {what})")
         self.node = node
+
+
+class _Abort(StepFailed):
+    """The scan cannot go on: lamps off, SCAN_ABORTED."""
 
 
 @dataclass
@@ -72,60 +82,92 @@ class Step:
     depends_on: tuple[str, ...] = ()  # topics whose publishers must be alive for the reply to come
 
 
+class Watchdog:
+    """Who is alive, counted in recorder heartbeats (1 Hz, wall clock): a device node that died is
+    noticed although sim time stops with it, and named from the outputs its NodeInfo declares."""
+
+    def __init__(self, timeout: int) -> None:
+        self.timeout = timeout
+        self.recorder_beats = 0
+        self.step_beats = 0  # recorder heartbeats since the current step began
+        self.step_beat0 = 0
+        self.last_seen: dict[str, int] = {}  # node -> recorder heartbeat count when last heard
+        self.pids: dict[str, int] = {}
+        self.restarted: dict[str, int] = {}  # node -> recorder heartbeat count when it came back as a new process
+        self.owners: dict[str, str] = {}  # output pattern -> node (from NodeInfo)
+
+    def on_info(self, info: pb.NodeInfo) -> None:
+        for pattern in info.outputs:
+            self.owners[pattern] = info.name
+        if self.pids.setdefault(info.name, info.pid) != info.pid:  # the node was restarted
+            self.pids[info.name] = info.pid
+            self.restarted[info.name] = self.recorder_beats
+
+    def on_health(self, health: pb.Health) -> bool:
+        """Note a heartbeat; True when it is the recorder's (the watchdog's tick)."""
+        self.last_seen[health.source] = self.recorder_beats
+        if health.source != "recorder":
+            return False
+        self.recorder_beats += 1
+        self.step_beats += 1
+        return True
+
+    def start_step(self) -> None:
+        self.step_beats = 0
+        self.step_beat0 = self.recorder_beats
+
+    def silent(self, depends_on: tuple[str, ...]) -> list[str]:
+        """The nodes publishing `depends_on` that went silent, or restarted (losing the request)."""
+        owners = [node for topic in depends_on for pattern, node in self.owners.items()
+                  if topics.intersects(pattern, topic)]
+        return [n for n in owners if self.recorder_beats - self.last_seen.get(n, -10**9) >= self.timeout
+                or self.restarted.get(n, -1) >= self.step_beat0]
+
+
 class Sequencer(Node):
     name = "sequencer"
     inputs = (
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        KINEMATICS_EVENTS, PLANNER_EVENTS, topics.HEALTH.key, topics.NODE_INFO.key,
+        KINEMATICS_ERRORS, PLANNER_ERRORS, topics.HEALTH.key, topics.NODE_INFO.key,
     )
     outputs = (
-        topics.SCAN_EVENT.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
+        topics.SCAN_PROGRESS.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
         topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key, topics.CAMERA_REQUEST.key, topics.ACQUISITION.key,
     )
     Params = Params
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
+        document = node_document(ctx)
+        self.scan_id = document.scan.id
+        self.geometry = document.rig.stewart  # the safe (neutral) pose
         self.script: Generator[Step, list, None] | None = None
         self.step: Step | None = None
         self.deadline_ns = 0
         self.ended = False
-        self.beats = 0
-        self.recorder_beats = 0
-        self.last_seen: dict[str, int] = {}  # node -> recorder heartbeat count when last heard
-        self.pids: dict[str, int] = {}
-        self.restarted: dict[str, int] = {}  # node -> recorder heartbeat count when it came back as a new process
-        self.step_beat0 = 0
-        self.owners: dict[str, str] = {}  # output pattern -> node (from NodeInfo)
+        self.watchdog = Watchdog(self.params.heartbeat_timeout)
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
-        self.reasons: list[str] = []
+        self.skips: Counter[int] = Counter()
 
     # -- the node ------------------------------------------------------------------------------
     def on_message(self, topic, msg):
         if topic == topics.SCAN_COMMAND.key:
-            if msg.state == pb.SCAN_STARTED and self.script is None:
+            if msg.action == pb.SCAN_START and self.script is None:
                 self.script, self.step, self.ended = self._scan(), None, False
                 return self._advance(None)
-            if msg.state == pb.SCAN_ABORTED and self.script is not None:
-                return self._throw(StepFailed(f"aborted: {msg.reason or 'operator'}"), abort=True)
+            if msg.action == pb.SCAN_ABORT and self.script is not None:
+                return self._throw(_Abort(pb.SKIP_OPERATOR_ABORT, f"aborted: {msg.detail or msg.source or 'operator'}"))
             return []
         if topics.intersects(topics.NODE_INFO.key, topic):  # who publishes what: for the watchdog's reasons
-            for pattern in msg.outputs:
-                self.owners[pattern] = msg.name
-            if self.pids.setdefault(msg.name, msg.pid) != msg.pid:  # the node was restarted
-                self.pids[msg.name] = msg.pid
-                self.restarted[msg.name] = self.recorder_beats
+            self.watchdog.on_info(msg)
             return []
-        watchdog = None
-        if topic.startswith("prospect/health/"):
-            self.last_seen[msg.source] = self.recorder_beats
-            if msg.source == "recorder":
-                self.recorder_beats += 1
-                self.beats += 1
+        expired = None
+        if topics.intersects(topics.HEALTH.key, topic):
+            if self.watchdog.on_health(msg):
                 budget = self.step.heartbeats if self.step and self.step.heartbeats else self.params.heartbeat_timeout
-                watchdog = self.step is not None and self.beats >= budget
+                expired = self.step is not None and self.watchdog.step_beats >= budget
         if self.step is None:
             return []
         if self.step.accept is not None and self.step.accept(topic, msg):
@@ -133,12 +175,13 @@ class Sequencer(Node):
             if len(self.step.replies) >= self.step.count:
                 return self._advance(self.step.replies)
             return []
-        if watchdog:
+        if expired:
             return self._throw(self._silent(self.step))
-        if watchdog is not None:
+        if expired is not None:
             return []
         if self.ctx.clock.now_ns() > self.deadline_ns:
-            return self._throw(StepFailed(f"timed out after {self.params.timeout_s:g} s waiting for {self.step.what}"))
+            return self._throw(StepFailed(pb.SKIP_TIMEOUT,
+                                          f"timed out after {self.params.timeout_s:g} s waiting for {self.step.what}"))
         return []
 
     def _advance(self, replies, *, error: Exception | None = None):
@@ -155,35 +198,31 @@ class Sequencer(Node):
             except StopIteration:
                 self.script, self.step = None, None
                 break
-            except (StepFailed, _Abort) as e:  # the script could not even clean up: end the scan here
+            except StepFailed as e:  # the script could not even clean up: end the scan here
                 self.script, self.step = None, None
                 if not self.ended:
-                    out.append(self._event(pb.SCAN_ABORTED, str(e)))
+                    out.append(self._progress(pb.SCAN_ABORTED, skip=e.reason, detail=str(e)))
                 break
             self.step = step
             out.extend(step.outputs)
             if step.accept is not None:
                 self.deadline_ns = self.ctx.clock.now_ns() + int(self.params.timeout_s * NS_PER_S)
-                self.beats = 0
-                self.step_beat0 = self.recorder_beats
+                self.watchdog.start_step()
                 break
             replies = []
         return out
 
-    def _throw(self, error: Exception, *, abort: bool = False):
-        return self._advance([], error=_Abort(str(error)) if abort else error)
+    def _throw(self, error: StepFailed):
+        return self._advance([], error=error)
 
     def _silent(self, step: Step) -> StepFailed:
         """Why a step got no answer for its heartbeat budget: a node gone silent (or restarted, which
         lost the request), or just no answer."""
-        owners = [node for topic in step.depends_on for pattern, node in self.owners.items()
-                  if topics.intersects(pattern, topic)]
-        silent = [n for n in owners if self.recorder_beats - self.last_seen.get(n, -10**9)
-                  >= self.params.heartbeat_timeout or self.restarted.get(n, -1) >= self.step_beat0]
+        silent = self.watchdog.silent(step.depends_on)
         if step.heartbeats is None and silent:
             return DeviceLost(silent[0], step.what)
-        return StepFailed(f"no answer for {step.what} during {self.beats} recorder heartbeats: "
-                          "is its device node running?")
+        return StepFailed(pb.SKIP_NO_ANSWER, f"no answer for {step.what} during {self.watchdog.step_beats} "
+                          "recorder heartbeats: is its device node running?")
 
     # -- messages ------------------------------------------------------------------------------
     def _id(self) -> int:
@@ -191,17 +230,22 @@ class Sequencer(Node):
         return self.next_id
 
     def _header(self, viewpoint: int | None = None, acquisition: int = 0) -> pb.Header:
-        h = pb.Header(stamp_ns=self.ctx.clock.now_ns(), scan_id=self.params.scan_id, acquisition_id=acquisition)
+        h = pb.Header(stamp_ns=self.ctx.clock.now_ns(), scan_id=self.scan_id, acquisition_id=acquisition)
         if viewpoint is not None:
             h.viewpoint_index = viewpoint
         return h
 
-    def _event(self, state: int, reason: str = "", viewpoint: int | None = None):
+    def _progress(self, state: int, *, viewpoint: int | None = None, skip: int = pb.SKIP_NONE,
+                  correction: int = pb.CORRECTION_NONE, node: str = "", detail: str = ""):
         if state in (pb.SCAN_FINISHED, pb.SCAN_ABORTED):
             self.ended = True
-        event = pb.ScanEvent(state=state, reason=reason, source=self.name)
-        event.header.CopyFrom(self._header(viewpoint))
-        return topics.SCAN_EVENT.key, event
+        s = self.summary
+        msg = pb.ScanProgress(state=state, planned=s["planned"], done=s["done"], skipped=s["skipped"], skip=skip,
+                              correction=correction, node=node, detail=detail)
+        msg.header.CopyFrom(self._header(viewpoint))
+        for reason in sorted(self.skips):
+            msg.skips.add(reason=reason, count=self.skips[reason])
+        return topics.SCAN_PROGRESS.key, msg
 
     def _lamps(self, on: bool, header: pb.Header) -> Step:
         cmd = pb.LampCommand(command_id=self._id(), on=on)
@@ -234,7 +278,7 @@ class Sequencer(Node):
         acq = header.acquisition_id
 
         def accept(t, m) -> bool:  # the first of: the measured pose, or the kinematics node's refusal
-            return t in (KINEMATICS_EVENTS, topics.STEWART_MEASURED.key) and m.header.acquisition_id == acq
+            return t in (KINEMATICS_ERRORS, topics.STEWART_MEASURED.key) and m.header.acquisition_id == acq
 
         return Step([(topics.STEWART_TARGET.key, target)], accept, what="platform pose",
                     depends_on=(topics.STEWART_MEASURED.key, topics.SERVO_STATE.key))
@@ -243,33 +287,33 @@ class Sequencer(Node):
     def _scan(self) -> Generator[Step, list, None]:
         p = self.params
         try:
-            yield Step([self._event(pb.SCAN_STARTED)])
-            yield Step([self._event(pb.SCAN_REFERENCES)])
+            yield Step([self._progress(pb.SCAN_STARTED)])
+            yield Step([self._progress(pb.SCAN_REFERENCES)])
             header = self._header()
             yield self._lamps(False, header)
             yield self._capture(pb.SPECTRUM_DARK, p.references, header)
             yield self._lamps(True, header)
             yield self._capture(pb.SPECTRUM_WHITE, p.references, header)
             yield self._lamps(False, header)
-            yield Step([self._event(pb.SCAN_PLANNING)])
+            yield Step([self._progress(pb.SCAN_PLANNING)])
             req = pb.CameraRequest(request_id=self._id())
             req.header.CopyFrom(self._header())
             (topic, plan), = yield Step([(topics.CAMERA_REQUEST.key, req)],
-                                        lambda t, m: t in (topics.PLAN.key, PLANNER_EVENTS), what="the plan")
-            if topic == PLANNER_EVENTS:
-                raise _Abort(plan.reason)
+                                        lambda t, m: t in (topics.PLAN.key, PLANNER_ERRORS), what="the plan")
+            if topic == PLANNER_ERRORS:
+                raise _Abort(pb.SKIP_NONE, plan.detail)
             feasible = [vp for vp in plan.viewpoints if vp.feasible]
             if p.max_viewpoints:
                 feasible = feasible[: p.max_viewpoints]
             self.summary["planned"] = len(feasible)
-            yield Step([self._event(pb.SCAN_ACQUIRING, f"{len(feasible)} viewpoints")])
+            yield Step([self._progress(pb.SCAN_ACQUIRING)])
             for vp in feasible:
                 yield from self._acquire(vp)
             yield self._lamps(False, self._header())
-            done = self.summary
-            yield Step([self._event(pb.SCAN_FINISHED, f"{done['done']} done, {done['skipped']} skipped")])
-        except (_Abort, StepFailed) as e:
-            yield Step([self._event(pb.SCAN_ABORTED, str(e)), self._safe_pose()])
+            yield Step([self._progress(pb.SCAN_FINISHED)])
+        except StepFailed as e:
+            node = e.node if isinstance(e, DeviceLost) else ""
+            yield Step([self._progress(pb.SCAN_ABORTED, skip=e.reason, node=node, detail=str(e)), self._safe_pose()])
             yield self._lamps(False, self._header())
 
     def _acquire(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
@@ -284,13 +328,16 @@ class Sequencer(Node):
                     raise
                 yield from self._wait_for(e.node, vp.index)
             except StepFailed as e:
+                if isinstance(e, _Abort):
+                    raise
                 self.summary["skipped"] += 1
-                self.reasons.append(str(e))
+                self.skips[e.reason] += 1
                 try:
                     yield self._lamps(False, self._header(vp.index))
                 except DeviceLost as lost:
                     yield from self._wait_for(lost.node, vp.index)
-                yield Step([self._event(pb.SCAN_VIEWPOINT_SKIPPED, str(e), vp.index)])
+                skipped = self._progress(pb.SCAN_VIEWPOINT_SKIPPED, viewpoint=vp.index, skip=e.reason, detail=str(e))
+                yield Step([skipped])
                 return
 
     def _wait_for(self, node: str, viewpoint: int) -> Generator[Step, list, None]:
@@ -298,10 +345,17 @@ class Sequencer(Node):
         cmd = pb.LampCommand(command_id=self._id(), on=False)
         cmd.header.CopyFrom(self._header(viewpoint))
         reason = f"{node} stopped answering: lamps off, waiting up to {self.params.resume_timeout} s for it"
-        yield Step([self._event(pb.SCAN_ERROR, reason, viewpoint), (topics.LAMP_COMMAND.key, cmd), self._safe_pose()],
-                   lambda t, m: t == topics.HEALTH.key_for(node), what=f"{node} to come back",
-                   heartbeats=self.params.resume_timeout)
-        yield Step([self._event(pb.SCAN_ACQUIRING, f"{node} is back: retrying viewpoint {viewpoint}", viewpoint)])
+        waiting = self._progress(pb.SCAN_WAITING, viewpoint=viewpoint, node=node, detail=reason)
+        try:
+            yield Step([waiting, (topics.LAMP_COMMAND.key, cmd), self._safe_pose()],
+                       lambda t, m: t == topics.HEALTH.key_for(node), what=f"{node} to come back",
+                       heartbeats=self.params.resume_timeout)
+        except StepFailed as e:
+            if isinstance(e, _Abort):
+                raise
+            raise DeviceLost(node, f"{node} to come back", str(e)) from None  # it did not: the scan ends
+        yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=viewpoint, node=node,
+                                   detail=f"{node} is back: retrying viewpoint {viewpoint}")])
 
     def _viewpoint(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
         p = self.params
@@ -314,28 +368,31 @@ class Sequencer(Node):
                                lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
                                what="the arm", depends_on=(topics.ARM_STATE.key,))
         if not arm.reached:
-            raise StepFailed(f"arm: {arm.error or 'target not reached'}")
+            raise StepFailed(pb.SKIP_ARM_NOT_REACHED, f"arm: {arm.error or 'target not reached'}")
         measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
         yield self._lamps(False, header)
         (_, tof), = yield self._tof(header)
-        notes = []
+        correction, notes = pb.CORRECTION_NONE, []
         for _ in range(p.corrections):
             try:
                 corrected = match_surface(Pose(*measured), np.asarray(tof.distance_m), p.target_offset_m,
                                           status=np.asarray(tof.status))
             except KinematicsError as e:
                 if not any(s == pb.TOF_VALID for s in tof.status):
-                    raise StepFailed(f"ToF: {e}") from None
-                notes.append(f"no normal correction ({e})")  # some range is valid: acquire at the planned pose
+                    raise StepFailed(pb.SKIP_NO_VALID_TOF, f"ToF: {e}") from None
+                correction = pb.CORRECTION_NO_SURFACE  # some range is valid: acquire at the planned pose
+                notes.append(f"no normal correction ({e})")
                 break
             (topic, reply), = yield self._platform(corrected.translation, corrected.rotation, header)
-            if topic == KINEMATICS_EVENTS:  # the corrected pose is out of reach: acquire at the planned one
-                notes.append(f"normal correction refused ({reply.reason.split(':')[0]})")
+            if topic == KINEMATICS_ERRORS:  # the corrected pose is out of reach: acquire at the planned one
+                correction = pb.CORRECTION_REFUSED
+                notes.append(f"normal correction refused: {reply.detail}")
                 break
+            correction = pb.CORRECTION_APPLIED
             measured = from_pose(reply.pose)
             (_, tof), = yield self._tof(header)
         if tof.lamps_on:
-            raise StepFailed("ToF ranged with lamps on")
+            raise StepFailed(pb.SKIP_TOF_LAMPS_ON, "ToF ranged with lamps on")
         yield self._lamps(True, header)
         (_, raw), = yield self._capture(pb.SPECTRUM_SAMPLE, 1, header)
         yield self._lamps(False, header)
@@ -348,24 +405,19 @@ class Sequencer(Node):
         acquisition.arm_pose.CopyFrom(arm.pose)
         to_pose(*measured, out=acquisition.stewart_pose)
         self.summary["done"] += 1
-        done = self._event(pb.SCAN_VIEWPOINT_DONE, "; ".join(notes), vp.index)
+        done = self._progress(pb.SCAN_VIEWPOINT_DONE, viewpoint=vp.index, correction=correction,
+                              detail="; ".join(notes))
         yield Step([(topics.ACQUISITION.key, acquisition), done])
 
     def _safe_pose(self):
         """The platform's neutral pose (horns horizontal), sent without waiting: the device may be gone."""
-        from prospect_flow.kinematics.stewart import neutral_pose
-
         target = pb.StewartPose()
         target.header.CopyFrom(self._header())
-        to_pose(*neutral_pose(), out=target.pose)
+        to_pose(*neutral_pose(self.geometry), out=target.pose)
         return topics.STEWART_TARGET.key, target
 
     def _settle(self, translation, rotation, header: pb.Header):
         (topic, reply), = yield self._platform(translation, rotation, header)
-        if topic == KINEMATICS_EVENTS:
-            raise StepFailed(reply.reason)
+        if topic == KINEMATICS_ERRORS:
+            raise StepFailed(pb.SKIP_PLATFORM_REFUSED, reply.detail)
         return from_pose(reply.pose)
-
-
-class _Abort(Exception):
-    """The scan cannot go on: lamps off, SCAN_ABORTED."""

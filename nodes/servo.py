@@ -1,46 +1,41 @@
-"""Servo node: the six platform servos of the rig config's [servo] backend (Dynamixel XL330 or sim).
+"""Servo node: the six platform servos of the scan document's [servo] backend (Dynamixel XL330 or sim).
 
 ServoCommand (IK goals from the kinematics node) -> goals written, the move waited out, ServoState
 (present ticks and angles, hardware errors). Goals outside the [stewart.servos] tick window are
 refused by the driver before a byte is written and reported on prospect/node/servo/event; while
 the e-stop is engaged every command is refused without touching the bus. Closing turns torque off.
 
-    prospect node servo --set rig=rig.toml
+    prospect node servo --config scan.toml
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
+from prospect_flow.nodes.devices import DeviceNode, Handlers, ServoHandler
 
-from nodes.devices import DeviceNode, Handlers, ServoHandler
 from prospect_flow import topics
 from prospect_flow.drivers.protocols import ServoBus
 from prospect_flow.errors import DriverError
-
-
-@dataclass(frozen=True, slots=True)
-class Params:
-    rig: str = ""  # rig config TOML (config/rig.example.toml); empty: every device simulated
+from prospect_flow.rig.config import SettleConfig
 
 
 class PresentPositionSettle:
     """Waits for a move to end by polling Present Position (the ServoBus protocol has no read_moving()).
 
     Done when every servo is within `tolerance_ticks` of `goal`, or when none has moved more than that
-    for `still_s` (dead-band, backlash or a load stopped it short); DriverError after `timeout_s`.
-    Times in seconds; `sleep` and `monotonic` are injectable for tests."""
+    for `still_s` (dead-band, backlash or a load stopped it short); DriverError after `timeout_s`
+    (the [servo.settle] section). `sleep` and `monotonic` are injectable for tests."""
 
     def __init__(
-        self, bus: ServoBus, *, tolerance_ticks: int = 3, still_s: float = 0.1, poll_s: float = 0.01,
-        timeout_s: float = 3.0, sleep: Callable[[float], None] = time.sleep,
+        self, bus: ServoBus, config: SettleConfig, *, sleep: Callable[[float], None] = time.sleep,
         monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         self.bus = bus
-        self.tolerance, self.still_s, self.poll_s, self.timeout_s = tolerance_ticks, still_s, poll_s, timeout_s
+        c = config
+        self.tolerance, self.still_s, self.poll_s, self.timeout_s = c.tolerance_ticks, c.still_s, c.poll_s, c.timeout_s
         self.sleep, self.monotonic = sleep, monotonic
         self.goal: np.ndarray | None = None  # the goal just written
         self.polls = 0
@@ -70,8 +65,7 @@ class PresentPositionSettle:
 class ServoNode(DeviceNode):
     name = "servo"
     inputs = (topics.SERVO_COMMAND.key, topics.ESTOP.key)
-    outputs = (topics.SERVO_STATE.key, topics.NODE_EVENT.key_for("servo"))
-    Params = Params
+    outputs = (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo"))
 
     def bind(self) -> Handlers:
         bus, sim, cfg = self.backend.device, self.backend.sim, self.rig.servo
@@ -79,10 +73,7 @@ class ServoNode(DeviceNode):
         if sim is not None:
             settle, to_angles = sim.wait_until_settled, sim.geometry.servos.to_angles
         else:
-            self.settle = settle = PresentPositionSettle(
-                bus, tolerance_ticks=cfg.settle_tolerance_ticks, still_s=cfg.settle_still_s,
-                poll_s=cfg.settle_poll_s, timeout_s=cfg.settle_timeout_s,
-            )
+            self.settle = settle = PresentPositionSettle(bus, cfg.settle)
             to_angles = self.rig.stewart.servos.to_angles
         self.handler = ServoHandler(bus, self.clock, self.estop, to_angles=to_angles, settle=settle)
         return {topics.SERVO_COMMAND.key: self._command}

@@ -10,20 +10,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nodes.devices import ArmHandler, CameraHandler, EStop, ServoHandler, SpectrometerHandler, ToFLampHandler
+from prospect_flow.nodes.devices import (
+    ArmHandler,
+    CameraHandler,
+    EStop,
+    ServoHandler,
+    SpectrometerHandler,
+    ToFLampHandler,
+)
+
 from prospect_flow import topics
 from prospect_flow.messages import pb
-from prospect_flow.node import Node
+from prospect_flow.runtime.node import Node
 
 _COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    scene: str = "boulder"  # boulder | checker | slab
-    n_points: int = 400_000  # scene surface samples
-    lamp_warmup_s: float = 1.0  # wait after lamps on before acknowledging (filament tau 0.15 s)
-    camera_scale: float = 1.0  # depth camera resolution relative to 640 x 576 (small recordings: 0.25)
     realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
 
 
@@ -36,26 +40,22 @@ class Sim(Node):
     outputs = (
         topics.SERVO_STATE.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
         topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.CAMERA_POINTS.key, topics.CLOCK.key,
-        topics.NODE_EVENT.key_for("servo"),
+        topics.NODE_ERROR.key_for("servo"),
     )
     Params = Params
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
-        from dataclasses import replace
+        from prospect_flow.rig.config import sim_world
+        from prospect_flow.rig.document import node_document
 
-        from prospect_flow.sim import SimRig
-        from prospect_flow.sim.config import CameraSimConfig, SimRigConfig
-
-        p, cam = self.params, CameraSimConfig()
-        camera = replace(cam, width=round(cam.width * p.camera_scale), height=round(cam.height * p.camera_scale),
-                         fx=cam.fx * p.camera_scale, fy=cam.fy * p.camera_scale)
-        self.rig = SimRig(SimRigConfig(scene=p.scene, n_points=p.n_points, seed=ctx.seed, camera=camera))
+        rig = node_document(ctx).rig  # the world is [sim]; the platform is [stewart]; the seed is the scan's
+        self.rig = sim_world(rig, seed=ctx.seed)
         clock, estop = self.rig.clock, EStop()
         self.estop = estop
         servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,
                               settle=self.rig.wait_until_settled)
-        lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop, warmup_s=self.params.lamp_warmup_s, wait=self.rig.wait)
+        lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop, warmup_s=rig.tof_lamp.lamp_warmup_s, wait=self.rig.wait)
         spectrometer = SpectrometerHandler(self.rig.spectrometer, clock,
                                            place_reference=lambda kind: self.rig.place_reference(_COVERS[kind]))
         arm = ArmHandler(self.rig.arm, clock, estop)

@@ -1,30 +1,23 @@
-"""Spectrometer node: the rig config's [spectrometer] backend (Ocean Insight via seabreeze, or sim).
+"""Spectrometer node: the scan document's [spectrometer] backend (Ocean Insight via seabreeze, or sim).
 
 CaptureRequest -> `count` RawSpectrum at the requested integration time; a device fault is reported
 on prospect/node/spectrometer/event. Dark and white references are whatever is under the probe when
 they are requested (on the hardware the operator caps the fiber or shows the Spectralon tile).
 
-    prospect node spectrometer --set rig=rig.toml
+    prospect node spectrometer --config scan.toml
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from prospect_flow.nodes.devices import DeviceNode, Handlers, SpectrometerHandler
 
-from nodes.devices import DeviceNode, Handlers, SpectrometerHandler
 from prospect_flow import topics
-
-
-@dataclass(frozen=True, slots=True)
-class Params:
-    rig: str = ""  # rig config TOML (config/rig.example.toml); empty: every device simulated
 
 
 class SpectrometerNode(DeviceNode):
     name = "spectrometer"
     inputs = (topics.SPECTRUM_REQUEST.key,)
-    outputs = (topics.SPECTRUM_RAW.key, topics.NODE_EVENT.key_for("spectrometer"))
-    Params = Params
+    outputs = (topics.SPECTRUM_RAW.key, topics.NODE_ERROR.key_for("spectrometer"))
 
     def bind(self) -> Handlers:
         self.handler = SpectrometerHandler(self.backend.device, self.clock)

@@ -1,25 +1,20 @@
-"""ToF + lamp node: the QtPy board (three VL53L4CD, the lamp MOSFET) of the rig config's [tof_lamp] backend.
+"""ToF + lamp node: the QtPy board (three VL53L4CD, the lamp MOSFET) of the scan document's [tof_lamp] backend.
 
 LampCommand -> LampState once the board acknowledged (and the filament warmed up, `lamp_warmup_s`);
 ToFRequest -> ToFRanges. The lamps go off at once on an e-stop (and stay off until released), after
 any fault, and when the node closes; each of those publishes an unsolicited LampState (command_id 0).
 
-    prospect node tof_lamp --set rig=rig.toml
+    prospect node tof_lamp --config scan.toml
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
-from nodes.devices import DeviceNode, Handlers, ToFLampHandler
+from prospect_flow.nodes.devices import DeviceNode, Handlers, ToFLampHandler
+
 from prospect_flow import topics
-from prospect_flow.clock import NS_PER_S
-
-
-@dataclass(frozen=True, slots=True)
-class Params:
-    rig: str = ""  # rig config TOML (config/rig.example.toml); empty: every device simulated
+from prospect_flow.runtime.clock import NS_PER_S
 
 
 def _sleep_ns(duration_ns: int) -> None:
@@ -30,8 +25,7 @@ def _sleep_ns(duration_ns: int) -> None:
 class ToFLampNode(DeviceNode):
     name = "tof_lamp"
     inputs = (topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.ESTOP.key)
-    outputs = (topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.NODE_EVENT.key_for("tof_lamp"))
-    Params = Params
+    outputs = (topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.NODE_ERROR.key_for("tof_lamp"))
 
     def bind(self) -> Handlers:
         sim = self.backend.sim

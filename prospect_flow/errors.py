@@ -43,3 +43,7 @@ class PlanningError(ProspectError):
 
 class DriverError(ProspectError):
     """A hardware device (or its emulator) misbehaved, timed out or is missing."""
+
+
+class GoalRefusedError(DriverError):
+    """A goal outside a device's limits (a servo's tick window): refused before anything was sent."""

@@ -26,7 +26,7 @@ def zenoh_port(monkeypatch) -> int:
 def prospect(*args: str, timeout: float = 120, check: bool = False) -> subprocess.CompletedProcess:
     """Run the real CLI in a child process."""
     proc = subprocess.run(
-        [sys.executable, "-m", "prospect_flow.cli", *args],
+        [sys.executable, "-m", "prospect_flow", *args],
         capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL, env=os.environ.copy(),
     )
     if check and proc.returncode != 0:
@@ -36,7 +36,7 @@ def prospect(*args: str, timeout: float = 120, check: bool = False) -> subproces
 
 def spawn(*args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "prospect_flow.cli", *args],
+        [sys.executable, "-m", "prospect_flow", *args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL, env=os.environ.copy(),
     )
 
@@ -57,7 +57,7 @@ def demo_recording(tmp_path_factory) -> Path:
     port = free_port()
     env = {**os.environ, "PROSPECT_ZENOH_PORT": str(port)}
     proc = subprocess.run(
-        [sys.executable, "-m", "prospect_flow.cli", "demo", "--out", str(out), "--samples", "12"],
+        [sys.executable, "-m", "prospect_flow", "demo", "--out", str(out), "--samples", "12"],
         capture_output=True, text=True, timeout=180, env=env, stdin=subprocess.DEVNULL,
     )
     assert proc.returncode == 0, proc.stderr

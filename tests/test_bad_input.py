@@ -9,12 +9,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from prospect_flow import topics
-from prospect_flow.bus import Envelope, InProcessBus
+from prospect_flow.apps.graph import reprocess_recording
 from prospect_flow.errors import RecordingError
 from prospect_flow.messages import pb
-from prospect_flow.node import load_node
-from prospect_flow.recording import McapWriter, RecordingReader, info, recover
-from prospect_flow.replay import node_specs, play, reprocess
+from prospect_flow.rig.document import default_document
+from prospect_flow.runtime.bus import Envelope, InProcessBus
+from prospect_flow.runtime.node import load_node
+from prospect_flow.runtime.recording import McapWriter, RecordingReader, info, recover
+from prospect_flow.runtime.replay import play
 
 DEMO = ROOT / "recordings" / "demo.mcap"
 DEMO_BYTES = DEMO.read_bytes()
@@ -56,7 +58,7 @@ def test_damaged_recordings_give_a_clear_error_or_a_recovery(tmp_path, seed, kin
 
 def test_foreign_schema_and_garbage_payloads_pass_through_replay(tmp_path):
     src = tmp_path / "mixed.mcap"
-    with RecordingReader(DEMO) as r, McapWriter(src) as w:
+    with RecordingReader(DEMO) as r, McapWriter(src, metadata=r.metadata()) as w:  # keeps the scan document
         for i, rec in enumerate(r.messages()):
             w.write(rec.envelope, rec.log_time_ns)
             if i == 5:
@@ -65,8 +67,7 @@ def test_foreign_schema_and_garbage_payloads_pass_through_replay(tmp_path):
                         rec.log_time_ns)
     with RecordingReader(src) as r:
         assert r.topics["acme/thing"] == ""  # kept, recorded without a schema
-        specs = node_specs(["calibrator"], r.node_infos(), registry=load_node)
-    result = reprocess(src, tmp_path / "re.mcap", specs)
+    result = reprocess_recording(src, tmp_path / "re.mcap", ["calibrator"]).result
     assert result.derived[topics.SPECTRUM_CALIBRATED.key] == 12  # the garbage sample was dropped, not fatal
     with RecordingReader(tmp_path / "re.mcap") as r:
         assert r.topics["acme/thing"] == ""
@@ -119,7 +120,7 @@ NODES = ["calibrator", "kinematics", "planner", "annotator", "sequencer", "demo_
 def test_garbage_and_wrong_schema_on_every_input_is_counted_and_never_forwarded(name):
     cls = load_node(name)
     bus = InProcessBus()
-    host = NodeHostFor(cls, bus)
+    host = default_document().with_nodes([name]).host(name, bus)
     published = []
     bus.subscribe("prospect/**", lambda e: published.append(e.topic) if e.topic in outputs_of(cls) else None)
     for pattern in cls.inputs:
@@ -132,12 +133,6 @@ def test_garbage_and_wrong_schema_on_every_input_is_counted_and_never_forwarded(
     assert host.processed == 0 and published == []
 
 
-def NodeHostFor(cls, bus):
-    from prospect_flow.node import NodeHost
-
-    return NodeHost(cls, bus)
-
-
 def outputs_of(cls) -> set[str]:
     return {_concrete(p) for p in cls.outputs}
 
@@ -145,15 +140,13 @@ def outputs_of(cls) -> set[str]:
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**32), kind=st.sampled_from(["truncate", "flip", "splice"]))
 def test_replay_and_check_on_damaged_recordings_fail_cleanly(tmp_path, seed, kind):
+    from prospect_flow.apps.check import check
     from prospect_flow.errors import ProspectError
-    from prospect_flow.recording.check import check
 
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(_damage(DEMO_BYTES, seed, kind))
     try:
-        with RecordingReader(bad) as r:
-            specs = node_specs(["calibrator"], r.node_infos(), registry=load_node)
-        reprocess(bad, tmp_path / "re.mcap", specs)
+        reprocess_recording(bad, tmp_path / "re.mcap", ["calibrator"])
     except ProspectError:
         pass
     try:

@@ -12,12 +12,12 @@ import pytest
 from conftest import free_port
 
 from prospect_flow import topics
-from prospect_flow.bus import Envelope, InProcessBus
-from prospect_flow.bus.dispatch import Dispatcher
-from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
 from prospect_flow.errors import BusError, ConfigError
 from prospect_flow.messages import pb
-from prospect_flow.node import Node, NodeHost
+from prospect_flow.runtime.bus import Envelope, InProcessBus
+from prospect_flow.runtime.bus.dispatch import Dispatcher
+from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
+from prospect_flow.runtime.node import Node, NodeHost, NodeSpec
 
 
 class Echo(Node):
@@ -104,7 +104,7 @@ def test_dispatcher_survives_handler_errors_and_counts_them():
 
 PUBLISHER = textwrap.dedent("""
     import sys
-    from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
     from prospect_flow.messages import pb
     from prospect_flow import topics
     port, n = int(sys.argv[1]), int(sys.argv[2])
@@ -177,7 +177,7 @@ class Slow(Node):
 
 
 def test_a_slow_node_drops_are_counted_and_published_on_its_health_topic():
-    from prospect_flow.launch import NodeProcess
+    from prospect_flow.runtime.supervisor import NodeProcess
 
     port = free_port()
     n = 200
@@ -190,20 +190,21 @@ def test_a_slow_node_drops_are_counted_and_published_on_its_health_topic():
 
     config = ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",), queue_capacity=10)
     with ZenohBus(config) as bus:
-        proc = NodeProcess(Slow, bus, seed=0, params=Slow.Params())
+        proc = NodeProcess(NodeSpec(Slow, 0, Slow.Params()), bus)
         bus.subscribe(topics.HEALTH.key_for("slow"), on_health)
 
         def release(query):  # the publisher's barrier arrives after its last sample: let the node go
             Slow.gate.set()
             query.reply(query.key_expr, b"ok")
 
+        # answered on Zenoh's thread, not the bus worker (the slow node holds that): a raw queryable
         queryable = bus.session.declare_queryable("@prospect/sync/test", release)
         bus.declare_alive("@prospect/alive/test/sub")
         pub = subprocess.run([sys.executable, "-c", PUBLISHER, str(port), str(n)], capture_output=True, text=True,
                              timeout=60)
         assert pub.returncode == 0, pub.stderr
         queryable.undeclare()
-        bus.dispatcher.submit_control(proc.beat)
+        bus.run_on_worker(proc.beat)
         assert got_health.wait(10)
         proc.close()
     h = health[-1]

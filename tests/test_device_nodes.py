@@ -1,5 +1,6 @@
 """The device nodes (servo, tof_lamp, spectrometer, arm) on an in-process bus, each driving its real driver
-against the device's emulator or SDK stub: messages in -> messages out, the e-stop, closing, the rig config."""
+against the device's emulator or SDK stub: messages in -> messages out, the e-stop, closing, the rig config
+(the scan document's device sections)."""
 
 from __future__ import annotations
 
@@ -11,15 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from prospect_flow.nodes.arm import ArmNode
+from prospect_flow.nodes.servo import PresentPositionSettle, ServoNode
+from prospect_flow.nodes.spectrometer import SpectrometerNode
+from prospect_flow.nodes.tof_lamp import ToFLampNode
 from test_drivers_spectrometers import StubDevice, StubSeaBreezeError
 from test_drivers_ur import StubControl, StubReceive
 
-from nodes.arm import ArmNode
-from nodes.servo import PresentPositionSettle, ServoNode
-from nodes.spectrometer import SpectrometerNode
-from nodes.tof_lamp import ToFLampNode
 from prospect_flow import topics
-from prospect_flow.bus.inprocess import InProcessBus
 from prospect_flow.drivers.emulators.dynamixel import ServoChainEmulator
 from prospect_flow.drivers.emulators.qtpy import QtPyBoardEmulator
 from prospect_flow.drivers.spectrometers import SpectrometerNotSupportedError
@@ -28,12 +28,15 @@ from prospect_flow.errors import ConfigError, DriverError
 from prospect_flow.kinematics.stewart import StewartGeometry, goal_ticks, inverse_kinematics, neutral_pose
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
-from prospect_flow.node import NodeHost
 from prospect_flow.rig import DEVICES, RigConfig, load_rig, section_keys
+from prospect_flow.rig.config import SettleConfig
+from prospect_flow.rig.document import ScanDocument, load_document
+from prospect_flow.runtime.bus.inprocess import InProcessBus
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "config" / "rig.example.toml"
-SERVO_FAST = {"latency_ms": 12.0, "boot_timeout_s": 0.3, "settle_poll_s": 0.0, "settle_still_s": 0.02}
-QTPY_FAST = {"timeout_s": 0.5, "ack_timeout_s": 0.5, "hello_timeout_s": 1.0, "lamp_warmup_s": 0.0}
+DYNAMIXEL_FAST = {"latency_ms": 12.0, "boot_timeout_s": 0.3}
+SETTLE_FAST = {"poll_s": 0.0, "still_s": 0.02}
+QTPY_FAST = {"timeout_s": 0.5, "ack_timeout_s": 0.5, "hello_timeout_s": 1.0}
 
 
 def _toml_value(v) -> str:
@@ -47,7 +50,8 @@ def _toml_value(v) -> str:
 
 
 def write_rig(path: Path, **sections: dict) -> Path:
-    """A rig TOML with one table per keyword (dotted names for sub-tables: "stewart.servos")."""
+    """A rig TOML with one table per keyword (dotted names for sub-tables: "stewart.servos"): read with
+    load_document, a scan document (the default nodes on that rig)."""
     text = "".join(
         f"[{name.replace('__', '.')}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in table.items())
         for name, table in sections.items()
@@ -57,12 +61,18 @@ def write_rig(path: Path, **sections: dict) -> Path:
     return out
 
 
+def host_device(node_cls, rig: Path | None, bus):
+    """`node_cls` hosted with the scan document of the rig file `rig` (None: every device simulated)."""
+    doc = load_document(rig) if rig is not None else ScanDocument()
+    return doc.with_nodes([node_cls.name]).host(node_cls.name, bus)
+
+
 class Harness:
     """One device node on an InProcessBus; `send` returns what the node published in reply."""
 
-    def __init__(self, node_cls, rig: Path | str = "") -> None:
+    def __init__(self, node_cls, rig: Path | None = None) -> None:
         self.bus = InProcessBus()
-        self.host = NodeHost(node_cls, self.bus, params=node_cls.Params(rig=str(rig)))
+        self.host = host_device(node_cls, rig, self.bus)
         self.node = self.host.node
         self.seen: list[tuple[str, object]] = []
         self.bus.subscribe("prospect/**", lambda env: self.seen.append((env.topic, env.decode())))
@@ -75,7 +85,7 @@ class Harness:
 
     def close(self) -> None:
         self.host.close()
-        self.node.close()  # until NodeHost.close() calls it (see the report); idempotent
+        self.node.close()  # again: closing a device node twice is harmless (idempotent)
 
 
 def header(**ids) -> pb.Header:
@@ -97,14 +107,18 @@ def servo_emu():
 
 @pytest.fixture
 def servo(tmp_path, servo_emu):
-    h = Harness(ServoNode, write_rig(tmp_path, servo={"backend": "dynamixel", "port": servo_emu.port, **SERVO_FAST}))
+    h = Harness(ServoNode, write_rig(tmp_path, servo={"backend": "dynamixel"}, servo__settle=SETTLE_FAST,
+                                     servo__dynamixel={"port": servo_emu.port, **DYNAMIXEL_FAST}))
     yield h
     h.close()
 
 
+PUBLISHED = StewartGeometry.prospect()  # the platform of a rig file without a [stewart] section
+
+
 def reachable_goals(dz: float = 0.004, dx: float = 0.003) -> np.ndarray:
-    t, r = neutral_pose()
-    return goal_ticks(inverse_kinematics(t + [dx, 0.0, dz], r))
+    t, r = neutral_pose(PUBLISHED)
+    return goal_ticks(inverse_kinematics(t + [dx, 0.0, dz], r, PUBLISHED), PUBLISHED)
 
 
 def servo_command(command_id: int, ticks) -> pb.ServoCommand:
@@ -133,7 +147,7 @@ def test_servo_command_in_settled_state_out(servo, servo_emu):
     assert (state.header.scan_id, state.header.viewpoint_index, state.header.acquisition_id) == ("scan-1", 4, 11)
     assert state.header.stamp_ns > 1_600_000_000 * 10**9  # wall clock on hardware
     assert list(state.present_ticks) == goals.tolist()
-    cal = StewartGeometry.prospect().servos
+    cal = PUBLISHED.servos
     np.testing.assert_allclose(state.present_rad, cal.to_angles(goals))
     assert list(state.hardware_error) == [0] * 6
     assert sync_writes(servo_emu, start) == [goals.tolist()]
@@ -141,14 +155,14 @@ def test_servo_command_in_settled_state_out(servo, servo_emu):
     assert servo.node.settle.polls == 1  # at the goal on the first poll (the emulated servo is ideal)
 
 
-def test_servo_goals_outside_the_window_are_an_event_and_never_written(servo, servo_emu):
+def test_servo_goals_outside_the_window_are_an_error_and_never_written(servo, servo_emu):
     bad = reachable_goals()
-    bad[1] = StewartGeometry.prospect().servos.tick_max[1] + 1
+    bad[1] = PUBLISHED.servos.tick_max[1] + 1
     start = len(servo_emu.packets)
-    ((topic, event),) = servo.send(topics.SERVO_COMMAND.key, servo_command(3, bad))
-    assert topic == topics.NODE_EVENT.key_for("servo") and event.state == pb.SCAN_ERROR
-    assert "servo command 3 failed" in event.reason and "nothing was sent: servo 2" in event.reason
-    assert event.header.viewpoint_index == 4
+    ((topic, error),) = servo.send(topics.SERVO_COMMAND.key, servo_command(3, bad))
+    assert topic == topics.NODE_ERROR.key_for("servo") and error.code == pb.ERROR_GOAL_REFUSED
+    assert "servo command 3 refused" in error.detail and "nothing was sent: servo 2" in error.detail
+    assert error.header.viewpoint_index == 4 and error.node == "servo"
     good = reachable_goals(dz=0.002)
     servo.send(topics.SERVO_COMMAND.key, servo_command(4, good))
     assert sync_writes(servo_emu, start) == [good.tolist()]  # the only goals that reached the chain
@@ -158,9 +172,9 @@ def test_servo_estop_refuses_commands_without_touching_the_bus(servo, servo_emu)
     servo.send(topics.SERVO_COMMAND.key, servo_command(1, reachable_goals()))
     start = servo_emu.handled
     assert servo.send(topics.ESTOP.key, estop()) == []
-    ((topic, event),) = servo.send(topics.SERVO_COMMAND.key, servo_command(2, reachable_goals(dz=0.006)))
-    assert topic == topics.NODE_EVENT.key_for("servo")
-    assert event.reason == "servo command 2 refused: e-stop (operator)"
+    ((topic, error),) = servo.send(topics.SERVO_COMMAND.key, servo_command(2, reachable_goals(dz=0.006)))
+    assert topic == topics.NODE_ERROR.key_for("servo") and error.code == pb.ERROR_ESTOP
+    assert error.detail == "servo command 2 refused: e-stop (operator)"
     assert servo_emu.handled == start and len(servo_emu.packets) == start
     servo.send(topics.ESTOP.key, estop(engaged=False))
     released = reachable_goals(dz=0.001)
@@ -187,14 +201,15 @@ def test_servo_close_turns_torque_off(servo, servo_emu):
 
 
 def test_servo_tick_window_comes_from_the_stewart_calibration(tmp_path, servo_emu):
-    rig = write_rig(tmp_path, servo={"backend": "dynamixel", "port": servo_emu.port, **SERVO_FAST},
+    rig = write_rig(tmp_path, servo={"backend": "dynamixel"}, servo__settle=SETTLE_FAST,
+                    servo__dynamixel={"port": servo_emu.port, **DYNAMIXEL_FAST},
                     stewart__servos={"tick_min": [1100] * 6, "tick_max": [3000] * 6})
     h = Harness(ServoNode, rig)
     try:
         assert [servo_emu.register(i, Reg.MIN_POSITION_LIMIT) for i in range(1, 7)] == [1100] * 6
         assert [servo_emu.register(i, Reg.MAX_POSITION_LIMIT) for i in range(1, 7)] == [3000] * 6
-        ((topic, event),) = h.send(topics.SERVO_COMMAND.key, servo_command(1, [3001] + [2048] * 5))
-        assert "servo 1: 3001 not in 1100..3000" in event.reason
+        ((topic, error),) = h.send(topics.SERVO_COMMAND.key, servo_command(1, [3001] + [2048] * 5))
+        assert topic == topics.NODE_ERROR.key_for("servo") and "servo 1: 3001 not in 1100..3000" in error.detail
     finally:
         h.close()
 
@@ -220,19 +235,19 @@ class _Clock:
 
 def test_settle_waits_for_the_goal_for_stillness_or_times_out():
     clock = _Clock()
-    kw = {"tolerance_ticks": 2, "still_s": 0.05, "poll_s": 0.01, "timeout_s": 1.0, "sleep": clock.sleep,
-          "monotonic": clock.monotonic}
+    config = SettleConfig(tolerance_ticks=2, still_s=0.05, poll_s=0.01, timeout_s=1.0)
+    kw = {"sleep": clock.sleep, "monotonic": clock.monotonic}
     moving = [[2000 + 40 * k] * 6 for k in range(5)] + [[2200] * 6]
-    settle = PresentPositionSettle(_ScriptedBus(moving), **kw)
+    settle = PresentPositionSettle(_ScriptedBus(moving), config, **kw)
     settle.goal = np.full(6, 2201)
     settle()
     assert settle.polls == 6  # reached the goal (within 2 ticks) on the sixth read
-    settle = PresentPositionSettle(_ScriptedBus([[2000] * 6, [2001] * 6]), **kw)
+    settle = PresentPositionSettle(_ScriptedBus([[2000] * 6, [2001] * 6]), config, **kw)
     settle.goal = np.full(6, 2100)
     settle()
     assert clock.t == pytest.approx(0.05 + 0.05, abs=0.011)  # stopped short: still for still_s
     oscillating = [[2000 + 10 * (k % 2)] * 6 for k in range(200)]
-    settle = PresentPositionSettle(_ScriptedBus(oscillating), **kw)
+    settle = PresentPositionSettle(_ScriptedBus(oscillating), config, **kw)
     settle.goal = np.full(6, 2100)
     with pytest.raises(DriverError, match="servos still moving 1 s after the command"):
         settle()
@@ -249,7 +264,8 @@ def board_emu(tmp_path):
 
 @pytest.fixture
 def tof_lamp(tmp_path, board_emu):
-    h = Harness(ToFLampNode, write_rig(tmp_path, tof_lamp={"backend": "qtpy", "port": board_emu.port, **QTPY_FAST}))
+    h = Harness(ToFLampNode, write_rig(tmp_path, tof_lamp={"backend": "qtpy", "lamp_warmup_s": 0.0},
+                                       tof_lamp__qtpy={"port": board_emu.port, **QTPY_FAST}))
     yield h
     h.close()
 
@@ -288,8 +304,8 @@ def test_estop_switches_the_lamps_off_at_once_and_keeps_them_off(tof_lamp, board
 def test_a_lamp_fault_switches_the_lamps_off_and_is_reported(tof_lamp, board_emu):
     board_emu.drop_next()  # the board switches the lamps on but its ACK is lost
     replies = dict(tof_lamp.send(topics.LAMP_COMMAND.key, lamp(1, True)))
-    event = replies[topics.NODE_EVENT.key_for("tof_lamp")]
-    assert event.state == pb.SCAN_ERROR and "no answer to LAMPS ON" in event.reason
+    error = replies[topics.NODE_ERROR.key_for("tof_lamp")]
+    assert error.code == pb.ERROR_DEVICE_FAULT and "no answer to LAMPS ON" in error.detail
     assert replies[topics.LAMP_STATE.key].command_id == 0 and not replies[topics.LAMP_STATE.key].on
     assert not board_emu.lamps_on and board_emu.lamp_history == [True, False]
 
@@ -315,8 +331,8 @@ def seabreeze(monkeypatch):
 
 
 def test_spectrometer_capture_request_in_raw_spectra_out(tmp_path, seabreeze):
-    rig = write_rig(tmp_path, spectrometer={"backend": "seabreeze", "serial_number": "USB2+F07777",
-                                            "integration_time_us": 20_000})
+    rig = write_rig(tmp_path, spectrometer={"backend": "seabreeze"},
+                    spectrometer__seabreeze={"serial_number": "USB2+F07777", "integration_time_us": 20_000})
     h = Harness(SpectrometerNode, rig)
     dev = StubDevice.opened[-1]
     assert dev.serial_number == "USB2+F07777" and dev.settings == [20_000]
@@ -330,8 +346,9 @@ def test_spectrometer_capture_request_in_raw_spectra_out(tmp_path, seabreeze):
         assert len(raw.counts) == len(raw.wavelengths_nm) == 256
     assert dev.settings == [20_000, 30_000]
     dev.fail_reads = True
-    ((topic, event),) = h.send(topics.SPECTRUM_REQUEST.key, req)
-    assert topic == topics.NODE_EVENT.key_for("spectrometer") and "Data transfer error" in event.reason
+    ((topic, error),) = h.send(topics.SPECTRUM_REQUEST.key, req)
+    assert topic == topics.NODE_ERROR.key_for("spectrometer") and "Data transfer error" in error.detail
+    assert error.code == pb.ERROR_DEVICE_FAULT
     h.close()
     assert dev.closed
 
@@ -339,7 +356,7 @@ def test_spectrometer_capture_request_in_raw_spectra_out(tmp_path, seabreeze):
 def test_ibsen_pebble_backend_says_it_is_not_supported(tmp_path):
     rig = write_rig(tmp_path, spectrometer={"backend": "ibsen_pebble"})
     with pytest.raises(SpectrometerNotSupportedError, match="Ibsen Pebble spectrometer is not supported yet"):
-        NodeHost(SpectrometerNode, InProcessBus(), params=SpectrometerNode.Params(rig=str(rig)))
+        host_device(SpectrometerNode, rig, InProcessBus())
 
 
 # --- arm ------------------------------------------------------------------------------------------------------
@@ -360,8 +377,9 @@ def rtde(monkeypatch):
 
 @pytest.fixture
 def arm(tmp_path, rtde):
-    rig = write_rig(tmp_path, arm={"backend": "ur", "host": "192.0.2.10", "speed_m_s": 0.07, "acceleration_m_s2": 0.4,
-                                   "stop_deceleration_m_s2": 2.0, "poll_s": 0.001})
+    rig = write_rig(tmp_path, arm={"backend": "ur"}, arm__ur={"host": "192.0.2.10", "speed_m_s": 0.07,
+                                                             "acceleration_m_s2": 0.4, "stop_deceleration_m_s2": 2.0,
+                                                             "poll_s": 0.001})
     h = Harness(ArmNode, rig)
     yield h
     h.close()
@@ -413,12 +431,12 @@ def test_arm_estop_from_another_thread_ends_a_move_in_progress(arm, rtde):
 
 def test_arm_closes_with_a_stop(tmp_path, rtde):
     control, receive = rtde
-    h = Harness(ArmNode, write_rig(tmp_path, arm={"backend": "ur", "host": "192.0.2.10"}))
+    h = Harness(ArmNode, write_rig(tmp_path, arm={"backend": "ur"}, arm__ur={"host": "192.0.2.10"}))
     h.close()
     assert control.names()[-3:] == ["stopL", "stopScript", "disconnect"] and receive.disconnected
 
 
-# --- the simulated backends (no rig file) ------------------------------------------------------------------
+# --- the simulated backends (a document without device sections) ---------------------------------------------
 
 
 def test_every_device_node_runs_on_the_sim_backend_by_default():
@@ -428,8 +446,8 @@ def test_every_device_node_runs_on_the_sim_backend_by_default():
         ((topic, state),) = servo.send(topics.SERVO_COMMAND.key, servo_command(1, goals))
         assert topic == topics.SERVO_STATE.key and np.all(np.abs(np.asarray(state.present_ticks) - goals) < 200)
         assert servo.send(topics.ESTOP.key, estop()) == []
-        ((topic, _),) = servo.send(topics.SERVO_COMMAND.key, servo_command(2, goals))
-        assert topic == topics.NODE_EVENT.key_for("servo")
+        ((topic, error),) = servo.send(topics.SERVO_COMMAND.key, servo_command(2, goals))
+        assert topic == topics.NODE_ERROR.key_for("servo") and error.code == pb.ERROR_ESTOP
         ((_, state),) = lamps.send(topics.LAMP_COMMAND.key, lamp(1, True))
         assert state.on
         ((_, state),) = lamps.send(topics.ESTOP.key, estop())
@@ -447,19 +465,24 @@ def test_every_device_node_runs_on_the_sim_backend_by_default():
 
 
 def test_garbage_config_keys_name_the_key(tmp_path):
-    rig = write_rig(tmp_path, servo={"backend": "dynamixel", "baudrat": 57600})
-    with pytest.raises(ConfigError, match=r"rig\.toml: servo\.baudrat: unknown option \(known: "):
-        NodeHost(ServoNode, InProcessBus(), params=ServoNode.Params(rig=str(rig)))
+    rig = write_rig(tmp_path, servo={"backend": "dynamixel"}, servo__dynamixel={"baudrat": 57600})
+    with pytest.raises(ConfigError, match=r"rig\.toml: servo\.dynamixel\.baudrat: unknown option \(known: "):
+        host_device(ServoNode, rig, InProcessBus())
     cases = [
-        ({"servo": {"baudrate": "fast"}}, "servo.baudrate: expected an integer, got 'fast'"),
-        ({"servo": {"backend": "dynamixel", "baudrate": 12345}}, "servo.baudrate: 12345 is not one of"),
+        ({"servo": {"dynamixel": {"baudrate": "fast"}}}, "servo.dynamixel.baudrate: expected an integer, got 'fast'"),
+        ({"servo": {"backend": "dynamixel", "dynamixel": {"baudrate": 12345}}},
+         "servo.dynamixel.baudrate: 12345 is not one of"),
         ({"servo": {"backend": "usb"}}, "servo.backend: expected one of 'sim', 'dynamixel', got 'usb'"),
-        ({"servo": {"ids": [1, 2, 3]}}, "servo.ids: the Stewart platform has 6 servos"),
-        ({"tof_lamp": {"backend": "qtpy", "ack_timeout_s": 0}}, "tof_lamp.ack_timeout_s: must be positive"),
-        ({"arm": {"backend": "ur"}}, "arm.host: required with backend 'ur'"),
-        ({"arm": {"backend": "ur", "host": "h", "speed_m_s": 9.0}}, "arm.speed_m_s: expected 0 < value <= 3.0"),
-        ({"arm": {"tcp_offset": [0, 0, 1]}}, r"arm.tcp_offset: expected 6 values"),
-        ({"spectrometer": {"integration_time_us": 1.5}}, "spectrometer.integration_time_us: expected an integer"),
+        ({"servo": {"dynamixel": {"ids": [1, 2, 3]}}}, "servo.dynamixel.ids: the Stewart platform has 6 servos"),
+        ({"servo": {"settle": {"still_s": 0}}}, "servo.settle.still_s: must be positive"),
+        ({"tof_lamp": {"backend": "qtpy", "qtpy": {"ack_timeout_s": 0}}},
+         "tof_lamp.qtpy.ack_timeout_s: must be positive"),
+        ({"arm": {"backend": "ur"}}, "arm.ur.host: required with backend 'ur'"),
+        ({"arm": {"backend": "ur", "ur": {"host": "h", "speed_m_s": 9.0}}},
+         "arm.ur.speed_m_s: expected 0 < value <= 3.0"),
+        ({"arm": {"ur": {"tcp_offset": [0, 0, 1]}}}, r"arm.ur.tcp_offset: expected 6 values"),
+        ({"spectrometer": {"seabreeze": {"integration_time_us": 1.5}}},
+         "spectrometer.seabreeze.integration_time_us: expected an integer"),
         ({"stewart": {"servos": {"tick_min": [5000] * 6}}}, "stewart.servos.tick_min"),
         ({"sim": {"scene": 3}}, "sim.scene: expected a string"),
         ({"servos": {}}, "servos: unknown section"),
@@ -474,8 +497,16 @@ def test_garbage_config_keys_name_the_key(tmp_path):
 def test_the_example_config_loads_and_documents_every_key():
     rig = load_rig(EXAMPLE)
     assert (rig.servo.backend.value, rig.tof_lamp.backend.value) == ("dynamixel", "qtpy")
-    assert (rig.spectrometer.backend.value, rig.arm.backend.value, rig.arm.host) == ("seabreeze", "ur", "192.168.1.10")
+    assert (rig.spectrometer.backend.value, rig.arm.backend.value, rig.arm.ur.host) == ("seabreeze", "ur",
+                                                                                         "192.168.1.10")
     doc = tomllib.loads(EXAMPLE.read_text())
     for device in DEVICES:
-        assert set(doc[device]) == set(section_keys(device)), device
-    assert set(RigConfig.from_mapping({}).servo.ids) == {1, 2, 3, 4, 5, 6}
+        assert set(_dotted(doc[device])) == set(section_keys(device)), device
+    assert set(RigConfig.from_mapping({}).servo.dynamixel.ids) == {1, 2, 3, 4, 5, 6}
+    assert load_document(EXAMPLE).rig.arm.ur.host == "192.168.1.10"  # a rig file alone is a scan document
+
+
+def _dotted(table: dict, prefix: str = "") -> list[str]:
+    """The keys of a TOML table, sub-table keys dotted ("dynamixel.port")."""
+    return [k for key, v in table.items()
+            for k in (_dotted(v, f"{prefix}{key}.") if isinstance(v, dict) else [prefix + key])]

@@ -22,6 +22,13 @@ from prospect_flow.errors import ConfigError, DriverError, UnreachablePoseError
 from prospect_flow.kinematics.stewart import ServoCalibration, StewartGeometry
 
 FAST = {"latency_ms": 12.0, "boot_timeout_s": 0.3}  # packet timeouts of ~28 ms instead of ~36 ms
+SERVOS = StewartGeometry.prospect().servos
+WINDOW = {"tick_min": SERVOS.tick_min, "tick_max": SERVOS.tick_max}  # the published goal window
+
+
+def open_bus(port: str, **settings) -> DynamixelBus:
+    """A bus on `port` with the published goal window and short timeouts; `settings` are DynamixelConfig's."""
+    return DynamixelBus(DynamixelConfig(port, **{**FAST, **settings}), **WINDOW)
 
 # --- an independent Protocol 2.0 encoder, written here from the ROBOTIS spec -------------------------
 
@@ -95,13 +102,12 @@ def emu():
 
 @pytest.fixture
 def bus(emu):
-    with DynamixelBus(emu.port, **FAST) as b:
+    with open_bus(emu.port) as b:
         yield b
 
 
 def _window():
-    servos = StewartGeometry.prospect().servos
-    return servos.tick_min, servos.tick_max
+    return SERVOS.tick_min, SERVOS.tick_max
 
 
 # --- opening ------------------------------------------------------------------------------------------
@@ -109,8 +115,8 @@ def _window():
 
 def test_open_configures_every_servo(emu):
     lo, hi = _window()
-    with DynamixelBus(emu.port, profile_velocity=77, profile_acceleration=9, position_p_gain=640,
-                      position_i_gain=3, position_d_gain=12, **FAST) as bus:
+    with open_bus(emu.port, profile_velocity=77, profile_acceleration=9, position_p_gain=640,
+                  position_i_gain=3, position_d_gain=12) as bus:
         assert isinstance(bus, protocols.ServoBus)
         assert bus.ids == (1, 2, 3, 4, 5, 6)
         pinged = [p.servo_id for p in emu.packets if p.instruction == 0x01]
@@ -126,10 +132,10 @@ def test_open_configures_every_servo(emu):
 
 
 def test_eeprom_is_written_only_when_it_differs(emu):
-    with DynamixelBus(emu.port, **FAST):
+    with open_bus(emu.port):
         pass
     start = len(emu.packets)
-    with DynamixelBus(emu.port, **FAST):
+    with open_bus(emu.port):
         writes = [p for p in emu.packets[start:] if p.instruction == 0x03]
         assert writes and all(int.from_bytes(p.params[:2], "little") >= 64 for p in writes)
 
@@ -138,7 +144,7 @@ def test_missing_servos_are_named(emu):
     emu.set_online(3, False)
     emu.set_online(5, False)
     with pytest.raises(MissingServoError, match=r"servo 3, 5 did not answer a ping") as info:
-        DynamixelBus(emu.port, **FAST)
+        open_bus(emu.port)
     assert info.value.ids == (3, 5)
     assert all(emu.register(i, Reg.TORQUE_ENABLE) == 0 for i in (1, 2, 4, 6))
 
@@ -146,13 +152,13 @@ def test_missing_servos_are_named(emu):
 def test_a_servo_outside_its_window_at_open_is_left_without_torque(emu):
     emu.set_present(2, 3500)
     with pytest.raises(DriverError, match=r"servo 2 is at 3500 ticks, outside its window 1024\.\.2617"):
-        DynamixelBus(emu.port, **FAST)
+        open_bus(emu.port)
     assert all(emu.register(i, Reg.TORQUE_ENABLE) == 0 for i in emu.servos)
 
 
 def test_a_hardware_error_at_open_reboots_that_servo(emu):
     emu.inject_hardware_error(4, 0x04)
-    with DynamixelBus(emu.port, **FAST) as bus:
+    with open_bus(emu.port) as bus:
         assert emu.servos[4].reboots == 1
         assert emu.register(4, Reg.TORQUE_ENABLE) == 1
         assert [f.servo_id for f in bus.faults] == [4]
@@ -161,21 +167,44 @@ def test_a_hardware_error_at_open_reboots_that_servo(emu):
 
 def test_port_that_does_not_exist(tmp_path):
     with pytest.raises(DriverError, match="cannot open servo port"):
-        DynamixelBus(str(tmp_path / "ttyNONE"), **FAST)
+        open_bus(str(tmp_path / "ttyNONE"))
 
 
 def test_bad_configs():
-    with pytest.raises(ConfigError, match="baudrate"):
+    assert DynamixelConfig() == DynamixelConfig("/dev/ttyUSB0", 57600, (1, 2, 3, 4, 5, 6))  # defaults alone
+    # Errors name the field; a rig prefixes its section path (tests/test_rig_config.py).
+    with pytest.raises(ConfigError, match=r"^baudrate: 12345 is not one of"):
         DynamixelConfig("x", baudrate=12345)
-    with pytest.raises(ConfigError, match="tick_min"):
-        DynamixelConfig("x", tick_min=(3000,) * 6, tick_max=(2000,) * 6)
-    with pytest.raises(ConfigError, match="tick_min/tick_max"):
-        DynamixelConfig("x", tick_min=(0,) * 6, tick_max=(4096,) * 6)
-    with pytest.raises(ConfigError, match="ids"):
+    with pytest.raises(ConfigError, match=r"^ids: expected distinct ids"):
         DynamixelConfig("x", ids=(1, 1))
-    lo, hi = _window()
-    default = DynamixelConfig("x")
-    assert default.tick_min == tuple(lo.tolist()) and default.tick_max == tuple(hi.tolist())
+    with pytest.raises(ConfigError, match=r"^position_p_gain: expected 0\.\.16383, got 20000"):
+        DynamixelConfig("x", position_p_gain=20000)
+    with pytest.raises(ConfigError, match=r"^latency_ms: must be positive"):
+        DynamixelConfig("x", latency_ms=0.0)
+    with pytest.raises(ConfigError, match=r"^retries: expected 0\.\.10"):
+        DynamixelConfig("x", retries=11)
+
+
+def test_bad_windows_are_refused_before_the_port_is_opened(tmp_path):
+    config = DynamixelConfig(str(tmp_path / "ttyNONE"), **FAST)  # opening it would be a DriverError
+    with pytest.raises(ConfigError, match="tick_min"):
+        DynamixelBus(config, tick_min=(3000,) * 6, tick_max=(2000,) * 6)
+    with pytest.raises(ConfigError, match="tick_min/tick_max"):
+        DynamixelBus(config, tick_min=(0,) * 6, tick_max=(4096,) * 6)
+    with pytest.raises(ConfigError, match=r"tick_min: expected one value or 6"):
+        DynamixelBus(config, tick_min=(), tick_max=(3000,) * 6)
+    with pytest.raises(ConfigError, match=r"tick_max: expected integers"):
+        DynamixelBus(config, tick_min=1000, tick_max=[3000.5] * 6)
+    with pytest.raises(TypeError, match="tick_min"):
+        DynamixelBus(config)  # type: ignore[call-arg]  # no silent default to the published window
+
+
+def test_one_window_value_holds_for_every_servo(emu):
+    with DynamixelBus(DynamixelConfig(emu.port, **FAST), tick_min=1000, tick_max=(3000,)) as bus:
+        assert [emu.register(i, Reg.MIN_POSITION_LIMIT) for i in bus.ids] == [1000] * 6
+        assert [emu.register(i, Reg.MAX_POSITION_LIMIT) for i in bus.ids] == [3000] * 6
+        with pytest.raises(ServoWindowError, match=r"servo 6: 3001 not in 1000\.\.3000"):
+            bus.write_goal_ticks([2048] * 5 + [3001])
 
 
 # --- goals and positions ---------------------------------------------------------------------------------
@@ -211,7 +240,7 @@ def test_goals_outside_the_window_are_refused_before_anything_is_written(emu, bu
 
 def test_window_agrees_with_servo_calibration(emu):
     cal = ServoCalibration.for_window(np.radians(-50), np.radians(90))
-    with DynamixelBus.from_calibration(emu.port, cal, **FAST) as bus:
+    with DynamixelBus(DynamixelConfig(emu.port, **FAST), tick_min=cal.tick_min, tick_max=cal.tick_max) as bus:
         angles = np.radians([-50, 90, 0, 45, -20, 89])
         bus.write_goal_ticks(cal.to_ticks(angles))  # every goal the calibration allows is accepted
         over = np.radians([-50.2, 0, 0, 0, 0, 90.3])
@@ -279,14 +308,14 @@ def test_corrupt_and_partial_status_packets(emu, bus):
 
 
 def test_no_retries(emu):
-    with DynamixelBus(emu.port, retries=0, **FAST) as bus:
+    with open_bus(emu.port, retries=0) as bus:
         emu.corrupt_next()
         with pytest.raises(DynamixelCommError):
             bus.read_present_ticks()
 
 
 def test_hardware_error_is_reported_rebooted_and_reconfigured(emu, caplog):
-    with DynamixelBus(emu.port, profile_velocity=55, position_p_gain=700, **FAST) as bus:
+    with open_bus(emu.port, profile_velocity=55, position_p_gain=700) as bus:
         bus.write_goal_ticks([2000] * 6)
         emu.inject_hardware_error(3, 0x20)
         assert emu.register(3, Reg.TORQUE_ENABLE) == 0
@@ -303,14 +332,14 @@ def test_hardware_error_is_reported_rebooted_and_reconfigured(emu, caplog):
 
 
 def test_hardware_error_without_reboot(emu):
-    with DynamixelBus(emu.port, reboot_on_error=False, **FAST) as bus:
+    with open_bus(emu.port, reboot_on_error=False) as bus:
         emu.inject_hardware_error(6, 0x01)
         assert bus.read_hardware_errors()[5] == 1
         assert emu.servos[6].reboots == 0 and not bus.faults[0].rebooted
 
 
 def test_disconnect_is_a_driver_error(emu):
-    bus = DynamixelBus(emu.port, **FAST)
+    bus = open_bus(emu.port)
     emu.disconnect()
     with pytest.raises(DynamixelCommError, match="the port .* is gone"):
         bus.read_present_ticks()
@@ -323,14 +352,14 @@ def test_disconnect_is_a_driver_error(emu):
 
 
 def test_close_turns_torque_off_even_after_an_error(emu):
-    with pytest.raises(RuntimeError, match="boom"), DynamixelBus(emu.port, **FAST):
+    with pytest.raises(RuntimeError, match="boom"), open_bus(emu.port):
         assert all(emu.register(i, Reg.TORQUE_ENABLE) == 1 for i in emu.servos)
         raise RuntimeError("boom")
     assert all(emu.register(i, Reg.TORQUE_ENABLE) == 0 for i in emu.servos)
 
 
 def test_closed_bus_refuses_calls_and_close_is_idempotent(emu):
-    bus = DynamixelBus(emu.port, **FAST)
+    bus = open_bus(emu.port)
     bus.close()
     bus.close()
     with pytest.raises(DriverError, match="is closed"):

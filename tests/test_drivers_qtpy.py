@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from prospect_flow.drivers import protocols
 from prospect_flow.drivers.emulators.qtpy import QtPyBoardEmulator
-from prospect_flow.drivers.qtpy import BoardCounters, QtPyToFLampBoard, ToFBoardTimeout
+from prospect_flow.drivers.qtpy import BoardCounters, QtPyConfig, QtPyToFLampBoard, ToFBoardTimeout
 from prospect_flow.drivers.tof_lamp_protocol import (
     Ack,
     BoardError,
@@ -24,11 +24,15 @@ from prospect_flow.drivers.tof_lamp_protocol import (
     frame,
     parse_line,
 )
-from prospect_flow.errors import DriverError
+from prospect_flow.errors import ConfigError, DriverError
 
 FIRMWARE = Path(__file__).resolve().parent.parent / "firmware" / "qtpy_tof_lamp"
 # generous enough for a loaded 2-core CI machine; the stall tests wait these out
 FAST = {"timeout_s": 0.5, "ack_timeout_s": 0.5, "hello_timeout_s": 1.0}
+
+
+def open_board(port: str) -> QtPyToFLampBoard:
+    return QtPyToFLampBoard(QtPyConfig(port, **FAST))
 
 
 @pytest.fixture
@@ -40,7 +44,7 @@ def emu(tmp_path):
 
 @pytest.fixture
 def board(emu):
-    with QtPyToFLampBoard(emu.port, **FAST) as b:
+    with open_board(emu.port) as b:
         yield b
 
 
@@ -236,7 +240,7 @@ def test_disconnect_is_reported_then_reconnected(emu, board):
 
 
 def test_close_switches_lamps_off_and_waits_for_the_ack(emu):
-    with QtPyToFLampBoard(emu.port, **FAST) as board:
+    with open_board(emu.port) as board:
         board.set_lamps(True)
         before = emu.handled
     assert emu.lamps_on is False and emu.commands[-1].startswith("LAMPS OFF")
@@ -246,7 +250,7 @@ def test_close_switches_lamps_off_and_waits_for_the_ack(emu):
 
 
 def test_close_without_ack_raises_but_releases_the_port(emu):
-    board = QtPyToFLampBoard(emu.port, **FAST)
+    board = open_board(emu.port)
     emu.stall()
     with pytest.raises(DriverError, match="could not confirm the lamps off"):
         board.close()
@@ -256,13 +260,13 @@ def test_close_without_ack_raises_but_releases_the_port(emu):
 
 def test_wrong_firmware_and_no_firmware(tmp_path):
     with QtPyBoardEmulator(proto=2) as emu, pytest.raises(DriverError, match="flash firmware/qtpy_tof_lamp"):
-        QtPyToFLampBoard(emu.port, **FAST)
+        open_board(emu.port)
     with QtPyBoardEmulator() as emu:
         emu.stall()
         with pytest.raises(ToFBoardTimeout, match="no answer to HELLO"):
-            QtPyToFLampBoard(emu.port, **FAST)
+            open_board(emu.port)
     with pytest.raises(DriverError, match="cannot open"):
-        QtPyToFLampBoard(str(tmp_path / "nothing"), **FAST)
+        open_board(str(tmp_path / "nothing"))
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -282,3 +286,14 @@ def test_counters_are_a_frozen_snapshot(board):
     with pytest.raises(AttributeError):
         snap.lines = 3
     assert re.search(r"readings=0", repr(snap))
+
+
+def test_config_defaults_and_checks():
+    assert QtPyConfig() == QtPyConfig("/dev/ttyACM0", 115200, 0.5, 0.25, 2.0, 256)  # defaults alone
+    # Errors name the field; a rig prefixes its section path (tests/test_rig_config.py).
+    with pytest.raises(ConfigError, match=r"^ack_timeout_s: must be positive, got 0"):
+        QtPyConfig(ack_timeout_s=0)
+    with pytest.raises(ConfigError, match=r"^baudrate: must be positive"):
+        QtPyConfig(baudrate=0)
+    with pytest.raises(ConfigError, match=r"^max_line_bytes: must be at least 64"):
+        QtPyConfig(max_line_bytes=10)

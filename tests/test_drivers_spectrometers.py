@@ -13,10 +13,11 @@ from prospect_flow.drivers._common import MissingSDKError
 from prospect_flow.drivers.spectrometers import (
     BACKENDS,
     IbsenPebble,
+    SeabreezeConfig,
     SeabreezeSpectrometer,
     SpectrometerNotSupportedError,
 )
-from prospect_flow.errors import DriverError
+from prospect_flow.errors import ConfigError, DriverError
 
 BANDS = 256
 
@@ -31,6 +32,7 @@ class StubDevice:
     opened: list[StubDevice] = []
 
     def __init__(self, serial: str | None) -> None:
+        self.requested = serial  # None: the first device found
         self.serial_number = serial or "USB2+F00001"
         self.model = "USB2000PLUS"
         self.max_intensity = 65535.0
@@ -94,7 +96,7 @@ class FakeSpectrometer:
 
 
 BACKEND_FACTORIES = {
-    "seabreeze-stub": lambda: SeabreezeSpectrometer(integration_time_us=20_000, api=stub_api),
+    "seabreeze-stub": lambda: SeabreezeSpectrometer(SeabreezeConfig(integration_time_us=20_000), api=stub_api),
     "in-test-fake": FakeSpectrometer,
 }
 
@@ -127,7 +129,7 @@ def test_contract(spectrometer):
 
 
 def test_seabreeze_discards_the_first_spectrum_after_a_change():
-    with SeabreezeSpectrometer("USB2+F01234", integration_time_us=10_000, api=stub_api) as spec:
+    with SeabreezeSpectrometer(SeabreezeConfig("USB2+F01234", integration_time_us=10_000), api=stub_api) as spec:
         dev = StubDevice.opened[-1]
         assert dev.serial_number == "USB2+F01234" and dev.settings == [10_000] and dev.reads == 1
         spec.set_integration_time_us(10_000)  # unchanged: nothing sent, nothing thrown away
@@ -141,11 +143,12 @@ def test_seabreeze_discards_the_first_spectrum_after_a_change():
 
 def test_seabreeze_errors_are_driver_errors():
     with pytest.raises(DriverError, match="outside the device's 1000..65000000 us"):
-        SeabreezeSpectrometer(integration_time_us=10, api=stub_api)
+        SeabreezeSpectrometer(SeabreezeConfig(integration_time_us=10), api=stub_api)
     assert StubDevice.opened[-1].closed  # a failed open closes the device again
     with pytest.raises(DriverError, match="cannot open absent"):
-        SeabreezeSpectrometer("absent", api=stub_api)
-    with SeabreezeSpectrometer(api=stub_api) as spec:
+        SeabreezeSpectrometer(SeabreezeConfig("absent"), api=stub_api)
+    with SeabreezeSpectrometer(SeabreezeConfig(), api=stub_api) as spec:
+        assert StubDevice.opened[-1].requested is None  # serial_number "": the first device found
         StubDevice.opened[-1].fail_reads = True
         with pytest.raises(DriverError, match="reading a spectrum failed: Data transfer error; replug"):
             spec.capture(1)
@@ -155,7 +158,7 @@ def test_seabreeze_imported_inside_the_driver(monkeypatch):
     monkeypatch.setitem(sys.modules, "seabreeze", None)
     monkeypatch.setitem(sys.modules, "seabreeze.spectrometers", None)
     with pytest.raises(MissingSDKError, match=r"needs seabreeze .*pip install prospect-flow\[hardware\]"):
-        SeabreezeSpectrometer()
+        SeabreezeSpectrometer(SeabreezeConfig())
     # With a module of that name present, the backend uses it.
     package = types.ModuleType("seabreeze")
     module = types.ModuleType("seabreeze.spectrometers")
@@ -163,7 +166,7 @@ def test_seabreeze_imported_inside_the_driver(monkeypatch):
     package.spectrometers = module
     monkeypatch.setitem(sys.modules, "seabreeze", package)
     monkeypatch.setitem(sys.modules, "seabreeze.spectrometers", module)
-    with SeabreezeSpectrometer() as spec:
+    with SeabreezeSpectrometer(SeabreezeConfig()) as spec:
         assert spec.wavelengths_nm.shape == (BANDS,)
 
 
@@ -171,3 +174,10 @@ def test_ibsen_pebble_is_a_clear_placeholder():
     with pytest.raises(SpectrometerNotSupportedError, match="Ibsen Pebble spectrometer is not supported yet"):
         IbsenPebble()
     assert set(BACKENDS) == {"seabreeze", "ibsen_pebble"}
+
+
+def test_seabreeze_config_defaults_and_checks():
+    assert SeabreezeConfig() == SeabreezeConfig("", 10_000, False, False, True)  # defaults alone
+    # Errors name the field; a rig prefixes its section path (tests/test_rig_config.py).
+    with pytest.raises(ConfigError, match=r"^integration_time_us: must be positive, got 0"):
+        SeabreezeConfig(integration_time_us=0)

@@ -111,9 +111,9 @@ def rtde():
     return StubControl(receive), receive
 
 
-def make_arm(rtde, **options) -> URArm:
+def make_arm(rtde, **settings) -> URArm:
     control, receive = rtde
-    return URArm("192.0.2.10", control=control, receive=receive, poll_s=0.001, **options)
+    return URArm(URConfig("192.0.2.10", **{"poll_s": 0.001, **settings}), control=control, receive=receive)
 
 
 def test_move_tool_builds_an_async_movel_with_the_configured_limits(rtde):
@@ -223,15 +223,21 @@ def test_tcp_offset_is_set(rtde):
      {"tcp_offset": (0, 0, 1)}, {"poll_s": 0.0}],
 )
 def test_limits_are_validated(options):
-    with pytest.raises(ConfigError, match="arm\\."):
+    # The error names the field; a rig prefixes its section path, "arm.ur." (tests/test_rig_config.py).
+    (name,) = options
+    with pytest.raises(ConfigError, match=f"^{name}: (expected|must be positive)"):
         URConfig("host", **options)
+
+
+def test_config_is_constructible_from_defaults():
+    assert URConfig() == URConfig("", 0.05, 0.3, 1.2, None, 1e-3, 0.01, 0.008, 60.0)  # host "": the rig requires one
 
 
 def test_missing_ur_rtde_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "rtde_control", None)
     monkeypatch.setitem(sys.modules, "rtde_receive", None)
     with pytest.raises(MissingSDKError, match=r"needs ur-rtde .*pip install prospect-flow\[hardware\]"):
-        URArm("192.0.2.10")
+        URArm(URConfig("192.0.2.10"))
 
 
 def test_closed_arm_refuses_motion(rtde):

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from prospect_flow import experiments
+from prospect_flow.apps import experiments
+from prospect_flow.apps.experiments import run_ablation, run_alignment, run_kinematics
+from prospect_flow.apps.experiments.ablation import ABLATIONS, sam_colours
 from prospect_flow.errors import ConfigError
-from prospect_flow.experiments import run_ablation, run_alignment, run_kinematics
-from prospect_flow.experiments.ablation import ABLATIONS, sam_colours
 from prospect_flow.kinematics.stewart import StewartGeometry
 
 
@@ -93,7 +93,7 @@ def test_kinematics_reports_the_pose_error_over_reachable_poses(tmp_path):
 
 
 def test_cli_prints_the_kinematics_table(tmp_path, capsys):
-    from prospect_flow.cli import main
+    from prospect_flow.apps.cli import main
 
     assert main(["experiment", "kinematics", "--quick", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

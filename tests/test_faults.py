@@ -4,16 +4,18 @@ import signal
 import threading
 
 from prospect_flow import topics
-from prospect_flow.launch import NodeLaunch, ProcessGroup, scan_nodes
+from prospect_flow.apps import graph
+from prospect_flow.apps.scan import scan_document
 from prospect_flow.messages import from_ndarray, pb
-from prospect_flow.recording import RecordingReader
+from prospect_flow.rig.document import ScanDocument
+from prospect_flow.runtime.recording import RecordingReader
+from prospect_flow.runtime.supervisor import NodeLaunch, ProcessGroup
 
 
-def _nodes(**sequencer):
+def _document(**sequencer) -> ScanDocument:
     """The checker scan, its sim paced at 10x real time so a node can be killed mid-scan."""
-    nodes = scan_nodes(scene="checker", mode="normal", voxel_m=0.05, rig=None, scan_id="fault", camera_scale=0.25)
-    extra = {"sequencer": {k: str(v) for k, v in sequencer.items()}, "sim": {"realtime": "10"}}
-    return [NodeLaunch(n.name, {**n.params, **extra.get(n.name, {})}) for n in nodes]
+    doc = scan_document(scene="checker", mode="normal", voxel_m=0.05, camera_scale=0.25).with_scan(id="fault")
+    return doc.with_overrides({"sequencer": {k: str(v) for k, v in sequencer.items()}, "sim": {"realtime": "10"}})
 
 
 def _watch(bus, done_after: int):
@@ -30,17 +32,17 @@ def _watch(bus, done_after: int):
             aborted.set()
         elif msg.state == pb.SCAN_FINISHED:
             finished.set()
-        elif msg.state == pb.SCAN_ACQUIRING and "is back" in msg.reason:
+        elif msg.state == pb.SCAN_ACQUIRING and msg.node == "sim":  # the device node came back
             resumed.set()
 
-    bus.subscribe(topics.SCAN_EVENT.key, on_event)
+    bus.subscribe(topics.SCAN_PROGRESS.key, on_event)
     return done, aborted, finished, resumed
 
 
 def _kill_sim_mid_scan(group: ProcessGroup, after: int):
     """Start the scan, SIGKILL the sim once `after` viewpoints are done; returns the sim and the events."""
     events = _watch(group.bus, after)
-    group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanEvent(state=pb.SCAN_STARTED))
+    group.bus.publish(topics.SCAN_COMMAND.key, pb.ScanCommand(action=pb.SCAN_START, source="test_faults"))
     assert events[0].wait(60)
     sim = group.process("sim")
     sim.send_signal(signal.SIGKILL)
@@ -56,21 +58,22 @@ def _cloud_recorded(group: ProcessGroup) -> bool:
 
 def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_path, zenoh_port):
     recording = tmp_path / "scan.mcap"
-    nodes = _nodes(resume_timeout=3)
-    with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
+    with graph.processes(_document(resume_timeout=3), recording, log=lambda s: None) as group:
         sim, (_, aborted, _, _) = _kill_sim_mid_scan(group, 3)
         assert aborted.wait(30), "the sequencer never noticed the dead device node"
         assert _cloud_recorded(group)
         group.pump()
         assert group.reported == {sim}
     with RecordingReader(recording) as r:  # the recording stays valid
-        events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
+        events = [m.envelope.decode() for m in r.messages([topics.SCAN_PROGRESS.key])]
         (abort,) = [e for e in events if e.state == pb.SCAN_ABORTED]
         after = [m.envelope.decode() for m in r.messages([topics.LAMP_COMMAND.key, topics.STEWART_TARGET.key])
                  if m.envelope.stamp_ns >= abort.header.stamp_ns]
         (final,) = [m.envelope.decode() for m in r.messages([topics.SPECTRAL_CLOUD.key])]
-    assert "sim to come back" in abort.reason and "device node running" in abort.reason
-    assert any(e.state == pb.SCAN_ERROR and "sim stopped answering" in e.reason for e in events)
+    assert abort.skip == pb.SKIP_DEVICE_LOST and abort.node == "sim"  # it did not come back
+    assert "sim to come back" in abort.detail and "device node running" in abort.detail
+    assert any(e.state == pb.SCAN_WAITING and e.node == "sim" and "sim stopped answering" in e.detail
+               for e in events)
     assert any(isinstance(m, pb.LampCommand) and not m.on for m in after)  # lamps off
     assert any(isinstance(m, pb.StewartPose) for m in after)  # platform sent to its safe pose
     observed = (from_ndarray(final.observation_count) > 0).sum()
@@ -80,15 +83,13 @@ def test_killed_device_node_ends_the_scan_cleanly_with_the_partial_cloud(tmp_pat
 def test_scan_resumes_when_the_device_node_comes_back(tmp_path, zenoh_port):
     import os
     import subprocess
-    import sys
 
     recording = tmp_path / "scan.mcap"
-    nodes = _nodes(resume_timeout=60)
-    with ProcessGroup(recording, nodes, seed=0, log=lambda s: None) as group:
+    with graph.processes(_document(resume_timeout=60), recording, log=lambda s: None) as group:
         sim, (_, aborted, finished, resumed) = _kill_sim_mid_scan(group, 2)
-        launch = next(n for n in nodes if n.name == "sim")
+        launch = NodeLaunch("sim", ("--config", str(tmp_path / graph.DOCUMENT_FILE)))  # the scan's own document
         env = {**os.environ, "PROSPECT_ZENOH_PORT": str(group.port)}
-        again = subprocess.Popen([sys.executable, "-m", "prospect_flow.cli", *launch.cli_args(0)],
+        again = subprocess.Popen([*graph.CLI, *launch.cli_args()],
                                  env=env, stdin=subprocess.DEVNULL)  # `prospect node sim` restarted by hand
         try:
             assert resumed.wait(60), "the scan did not resume"

@@ -57,17 +57,17 @@ def test_published_geometry_matches_design_facts():
 
 
 def test_horns_are_horizontal_at_the_neutral_height():
-    ik = inverse_kinematics(*neutral_pose())
+    ik = inverse_kinematics(*neutral_pose(G), G)
     assert ik.reachable
     np.testing.assert_allclose(ik.angles, 0.0, atol=1e-12)
     # just above and below, horns tilt the same way on every leg
-    assert np.all(inverse_kinematics([0, 0, H0 + 0.002], np.eye(3)).angles > 0.0)
-    assert np.all(inverse_kinematics([0, 0, H0 - 0.002], np.eye(3)).angles < 0.0)
+    assert np.all(inverse_kinematics([0, 0, H0 + 0.002], np.eye(3), G).angles > 0.0)
+    assert np.all(inverse_kinematics([0, 0, H0 - 0.002], np.eye(3), G).angles < 0.0)
 
 
 @pytest.mark.parametrize("z", [0.075, 0.08, 0.095, 0.105])
 def test_level_pose_gives_six_equal_angles(z):
-    ik = inverse_kinematics([0.0, 0.0, z], np.eye(3))
+    ik = inverse_kinematics([0.0, 0.0, z], np.eye(3), G)
     assert ik.reachable
     np.testing.assert_allclose(ik.angles, ik.angles[0], atol=1e-12)
 
@@ -95,15 +95,15 @@ def test_euler_convention_is_scipy_intrinsic_zyx():
     np.testing.assert_allclose(euler_zyx_to_matrix(e), expected, atol=1e-14)
     np.testing.assert_allclose(matrix_to_euler_zyx(expected), e, atol=1e-10)
     t, e = random_poses(200, seed=4)
-    a = inverse_kinematics(t, euler=e).angles
-    b = inverse_kinematics(t, Rotation.from_euler("ZYX", e).as_matrix()).angles
+    a = inverse_kinematics(t, geometry=G, euler=e).angles
+    b = inverse_kinematics(t, Rotation.from_euler("ZYX", e).as_matrix(), G).angles
     np.testing.assert_allclose(a, b, atol=1e-13)
 
 
 def test_ik_angles_satisfy_the_rod_length_equation():
     t, e = random_poses(2000, seed=5)
     r = euler_zyx_to_matrix(e)
-    ik = inverse_kinematics(t, r)
+    ik = inverse_kinematics(t, r, G)
     ok = ik.reachable
     assert ok.sum() > 500
     tips = G.horn_tips(ik.angles[ok])
@@ -114,7 +114,7 @@ def test_ik_angles_satisfy_the_rod_length_equation():
 def test_ik_equals_the_paper_arcsine_form():
     t, e = random_poses(3000, seed=6, xy=0.03, z=0.04, angle=0.6)
     r = euler_zyx_to_matrix(e)
-    ik = inverse_kinematics(t, r)
+    ik = inverse_kinematics(t, r, G)
     lv = t[:, None, :] + G.platform_anchors @ np.swapaxes(r, -1, -2) - G.base_anchors
     a = 2 * G.horn_length * lv[..., 2]
     b = 2 * G.horn_length * (np.cos(G.beta) * lv[..., 0] + np.sin(G.beta) * lv[..., 1])
@@ -132,10 +132,10 @@ def test_ik_equals_the_paper_arcsine_form():
 def test_fk_inverts_ik_on_thousands_of_reachable_poses():
     t, e = random_poses(6000, seed=1)
     r = euler_zyx_to_matrix(e)
-    ik = inverse_kinematics(t, r)
+    ik = inverse_kinematics(t, r, G)
     ok = ik.reachable
     assert ok.sum() > 2000
-    t_fk, r_fk = forward_kinematics(ik.angles[ok])
+    t_fk, r_fk = forward_kinematics(ik.angles[ok], G)
     assert np.max(np.abs(t_fk - t[ok])) < 1e-9
     assert np.max(np.abs(r_fk - r[ok])) < 1e-9
 
@@ -143,26 +143,26 @@ def test_fk_inverts_ik_on_thousands_of_reachable_poses():
 def test_fk_single_pose_shapes_and_guess():
     t = np.array([0.004, -0.003, H0 + 0.01])
     r = euler_zyx_to_matrix([0.1, -0.2, 0.15])
-    angles = inverse_kinematics(t, r).raise_if_unreachable()
-    t_fk, r_fk = forward_kinematics(angles, guess=(t + 0.002, np.eye(3)))
+    angles = inverse_kinematics(t, r, G).raise_if_unreachable()
+    t_fk, r_fk = forward_kinematics(angles, G, guess=(t + 0.002, np.eye(3)))
     assert t_fk.shape == (3,) and r_fk.shape == (3, 3)
     np.testing.assert_allclose(t_fk, t, atol=1e-12)
     np.testing.assert_allclose(r_fk, r, atol=1e-12)
 
 
 def test_fk_reports_non_convergence():
-    angles = inverse_kinematics([0.01, 0, H0 + 0.01], euler=[0, 0.3, 0]).angles
+    angles = inverse_kinematics([0.01, 0, H0 + 0.01], geometry=G, euler=[0, 0.3, 0]).angles
     with pytest.raises(KinematicsError, match="did not converge"):
-        forward_kinematics(angles, max_iter=1)
+        forward_kinematics(angles, G, max_iter=1)
     with pytest.raises(KinematicsError):
-        forward_kinematics([0.0, np.nan, 0, 0, 0, 0])
+        forward_kinematics([0.0, np.nan, 0, 0, 0, 0], G)
 
 
 def test_ik_is_continuous_along_a_path():
     s = np.linspace(-1.0, 1.0, 4001)
     t = np.stack([0.006 * s, 0.005 * s**2, H0 + 0.01 * np.sin(3 * s)], axis=-1)
     e = np.stack([0.15 * s, 0.2 * np.sin(2 * s), -0.2 * s], axis=-1)
-    ik = inverse_kinematics(t, euler=e)
+    ik = inverse_kinematics(t, geometry=G, euler=e)
     assert np.all(ik.reachable)
     # steps of 0.5 mm / 0.1 mrad move no servo more than ~1 mrad: no branch jump
     assert np.max(np.abs(np.diff(ik.angles, axis=0))) < 1.5e-3
@@ -171,13 +171,13 @@ def test_ik_is_continuous_along_a_path():
 def test_broadcasting_one_rotation_many_translations():
     t, _ = random_poses(7, seed=2)
     r = euler_zyx_to_matrix([0.0, 0.1, -0.1])
-    a = inverse_kinematics(t.reshape(7, 1, 3), r).angles
+    a = inverse_kinematics(t.reshape(7, 1, 3), r, G).angles
     assert a.shape == (7, 1, 6)
-    np.testing.assert_allclose(a[3, 0], inverse_kinematics(t[3], r).angles)
+    np.testing.assert_allclose(a[3, 0], inverse_kinematics(t[3], r, G).angles)
 
 
 def test_unreachable_report_names_every_failing_leg():
-    ik = inverse_kinematics([[0.0, 0.0, 0.07], [0.0, 0.0, H0]], euler=[[0.0, 0.6, 0.0], [0.0, 0.0, 0.0]])
+    ik = inverse_kinematics([[0.0, 0.0, 0.07], [0.0, 0.0, H0]], geometry=G, euler=[[0.0, 0.6, 0.0], [0.0, 0.0, 0.0]])
     assert ik.reachable.tolist() == [False, True]
     assert np.all(np.isfinite(ik.angles))
     failing = np.flatnonzero(ik.leg_status[0])
@@ -189,11 +189,11 @@ def test_unreachable_report_names_every_failing_leg():
     for leg in failing:
         assert f"leg {leg + 1}:" in str(info.value)
     with pytest.raises(StewartUnreachableError):
-        goal_ticks(ik)
+        goal_ticks(ik, G)
 
 
 def test_window_and_no_solution_reasons():
-    far = inverse_kinematics([0, 0, 0.2], np.eye(3))
+    far = inverse_kinematics([0, 0, 0.2], np.eye(3), G)
     assert np.all(far.leg_status == LegStatus.NO_SOLUTION)
     assert np.all(np.abs(far.ratio) > 1) and np.all(np.isfinite(far.angles))
     assert "|C|/sqrt(A²+B²)" in str(pytest.raises(StewartUnreachableError, far.raise_if_unreachable).value)
@@ -203,7 +203,7 @@ def test_window_and_no_solution_reasons():
     )
     high = inverse_kinematics([0, 0, H0 + 0.015], np.eye(3), narrow)
     assert np.all(high.leg_status == LegStatus.ABOVE_WINDOW)
-    low = inverse_kinematics([0, 0, 0.06], np.eye(3))
+    low = inverse_kinematics([0, 0, 0.06], np.eye(3), G)
     assert np.all(low.leg_status == LegStatus.BELOW_WINDOW)
     assert "below the servo window" in str(
         pytest.raises(StewartUnreachableError, low.raise_if_unreachable).value
@@ -217,18 +217,18 @@ angle = st.floats(-math.pi, math.pi, allow_nan=False)
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(finite, finite, st.floats(-0.05, 0.25)), st.tuples(angle, angle, angle))
 def test_no_nan_ever_escapes_and_reachable_is_consistent(t, e):
-    ik = inverse_kinematics(np.array(t), euler=np.array(e))
+    ik = inverse_kinematics(np.array(t), geometry=G, euler=np.array(e))
     assert np.all(np.isfinite(ik.angles)) and np.all(np.isfinite(ik.ratio) | np.isinf(ik.ratio))
     solvable = np.abs(ik.ratio) <= 1
     in_window = (ik.angles >= G.servo_min) & (ik.angles <= G.servo_max)
     assert bool(ik.reachable) == bool(np.all(solvable & in_window))
     if ik.reachable:
-        ticks = goal_ticks(ik)
+        ticks = goal_ticks(ik, G)
         assert ticks.dtype == np.int64
         assert np.all((ticks >= G.servos.tick_min) & (ticks <= G.servos.tick_max))
     else:
         with pytest.raises(StewartUnreachableError) as info:
-            goal_ticks(ik)
+            goal_ticks(ik, G)
         assert len(info.value.failures) == np.count_nonzero(ik.leg_status)
 
 
@@ -247,13 +247,13 @@ def test_servo_ticks_never_wrap_or_clamp(angles):
 
 def test_non_finite_or_bad_rotation_input_raises():
     with pytest.raises(KinematicsError):
-        inverse_kinematics([0, 0, np.nan], np.eye(3))
+        inverse_kinematics([0, 0, np.nan], np.eye(3), G)
     with pytest.raises(KinematicsError):
-        inverse_kinematics([0, 0, H0], np.eye(3) * 1.1)
+        inverse_kinematics([0, 0, H0], np.eye(3) * 1.1, G)
     with pytest.raises(KinematicsError):
-        inverse_kinematics([0, 0, H0], euler=[0, np.inf, 0])
+        inverse_kinematics([0, 0, H0], geometry=G, euler=[0, np.inf, 0])
     with pytest.raises(KinematicsError):
-        inverse_kinematics([0, 0, H0])
+        inverse_kinematics([0, 0, H0], geometry=G)
 
 
 def test_servo_mapping_direction_zero_and_round_trip():
@@ -285,13 +285,13 @@ def test_out_of_window_goals_list_every_failing_leg():
 
 
 def test_workspace_of_the_paper_validation_box():
-    box = PoseBox.paper_validation()
+    box = PoseBox.paper_validation(G)
     assert box.center[2] == H0 and box.half_width == (0.0, 0.0, 0.02, 0.0, 0.4, 0.4)
-    rep = workspace(n=20_000, seed=0)
+    rep = workspace(G, n=20_000, seed=0)
     assert rep.reachable_fraction + rep.no_solution_fraction + rep.window_fraction == pytest.approx(1.0)
     assert 0.6 < rep.reachable_fraction < 0.85
-    assert workspace(n=20_000, seed=0) == rep
-    small = workspace(box=PoseBox((0, 0, H0, 0, 0, 0), (0.005, 0.005, 0.005, 0.05, 0.05, 0.05)), n=2000)
+    assert workspace(G, n=20_000, seed=0) == rep
+    small = workspace(G, box=PoseBox((0, 0, H0, 0, 0, 0), (0.005, 0.005, 0.005, 0.05, 0.05, 0.05)), n=2000)
     assert small.reachable_fraction == 1.0
 
 
@@ -324,18 +324,43 @@ def test_geometry_from_toml_matches_published():
 @pytest.mark.parametrize(
     ("table", "message"),
     [
-        ({"horn_length_m": "abc"}, "stewart.horn_length_m: expected a number, got 'abc'"),
-        ({"horn_length_m": True}, "stewart.horn_length_m: expected a number"),
-        ({"horn_lenght_m": 0.04}, "stewart.horn_lenght_m: unknown key"),
+        ({"horn_length_m": "abc"}, "stewart.horn_length_m: expected a finite number, got 'abc'"),
+        ({"horn_length_m": True}, "stewart.horn_length_m: expected a finite number"),
+        ({"neutral_height_m": math.nan}, "stewart.neutral_height_m: expected a finite number"),
+        ({"horn_lenght_m": 0.04}, "stewart.horn_lenght_m: unknown option"),
         (
             {"beta_deg": [0] * 5, "base_anchors_m": [[0, 0, 0]] * 6, "platform_anchors_m": [[0, 0, 0]] * 6},
-            "stewart.beta_deg: expected 6 numbers",
+            "stewart.beta_deg: expected 6 values, got 5",
         ),
         (
             {"base_anchors_m": [[0, 0]] * 6, "platform_anchors_m": [[0, 0, 0]] * 6, "beta_deg": [0] * 6},
-            "stewart.base_anchors_m: expected 6 rows of 3 numbers",
+            "stewart.base_anchors_m[0]: expected 3 values, got 2",
         ),
+        (
+            {"base_anchors_m": [[0, 0, "a"]] * 6, "platform_anchors_m": [[0, 0, 0]] * 6, "beta_deg": [0] * 6},
+            "stewart.base_anchors_m[0][2]: expected a finite number, got 'a'",
+        ),
+        (
+            {"base_anchors_m": 0.1, "platform_anchors_m": [[0, 0, 0]] * 6, "beta_deg": [0] * 6},
+            "stewart.base_anchors_m: expected a list",
+        ),
+        ({"base_anchors_m": [[0, 0, 0]] * 6}, "stewart.platform_anchors_m: required together with base_anchors_m"),
         ({"base_radius_m": 0.06}, "stewart.platform_radius_m: required"),
+        (
+            {"base_radius_m": 0.06, "platform_radius_m": 0.06, "theta_b_rad": 0.3},
+            "stewart.theta_p_deg: required together with base_radius_m, platform_radius_m, theta_b_rad",
+        ),
+        ({"platform_anchor_z_m": 0.003}, "stewart.platform_anchor_z_m: only used with base_radius_m"),
+        ({"servo_min_deg": -50.0, "servo_min_rad": -0.8}, "stewart.servo_min_rad: give servo_min_deg or"),
+        (
+            {
+                "base_anchors_m": [[0, 0, 0]] * 6,
+                "platform_anchors_m": [[0, 0, 0]] * 6,
+                "beta_deg": [0] * 6,
+                "beta_rad": [0] * 6,
+            },
+            "stewart.beta_rad: give beta_deg or beta_rad, not both",
+        ),
         (
             {
                 "base_radius_m": 0.06,
@@ -346,9 +371,13 @@ def test_geometry_from_toml_matches_published():
             },
             "not both",
         ),
-        ({"servos": {"direction": [1, 2, 1, 1, 1, 1]}}, "stewart.servos.direction"),
+        ({"servos": {"direction": [1, 2, 1, 1, 1, 1]}}, "stewart.servos.direction: expected +1 or -1"),
+        ({"servos": {"direction": "up"}}, "stewart.servos.direction: expected"),
+        ({"servos": {"tick_min": [1000] * 5}}, "stewart.servos.tick_min: expected"),
+        ({"servos": {"zero_ticks": 5000}}, "stewart.servos.zero_ticks: expected ticks in 0..4095"),
+        ({"servos": {"zero_ticks": 4000}}, "stewart.servos.zero_ticks: the servo window does not fit"),
         ({"servos": {"tick_max": 5000}}, "stewart.servos.tick_max"),
-        ({"servos": {"offset": 1}}, "stewart.servos.offset: unknown key"),
+        ({"servos": {"offset": 1}}, "stewart.servos.offset: unknown option"),
         ({"servos": 3}, "stewart.servos: expected a table"),
         ({"rod_length_m": 0.01}, "impossible geometry"),
     ],
@@ -368,6 +397,117 @@ def test_bad_toml_files(tmp_path):
     (tmp_path / "other.toml").write_text("[arm]\nx = 1\n")
     with pytest.raises(ConfigError, match=r"\[stewart\]"):
         StewartGeometry.from_toml(tmp_path / "other.toml")
+
+
+def assert_bit_identical(a, b):
+    """Every array and float of two geometries equal to the bit."""
+    for name in ("base_anchors", "platform_anchors", "beta"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), name
+    for name in ("horn_length", "rod_length", "servo_min", "servo_max", "neutral_height"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert type(x) is type(y) is float and np.float64(x).tobytes() == np.float64(y).tobytes(), name
+    for name in ("direction", "zero_ticks", "tick_min", "tick_max"):
+        x, y = getattr(a.servos, name), getattr(b.servos, name)
+        assert x.dtype == y.dtype == np.int64 and x.tobytes() == y.tobytes(), name
+
+
+MODIFIED = StewartGeometry(
+    G.base_anchors,
+    G.platform_anchors,
+    G.beta,
+    G.horn_length,
+    0.105,  # a longer rod, turnbuckle adjusted
+    servo_min=-0.8,  # radians that are no round number of degrees
+    servo_max=1.3,
+    servos=ServoCalibration([-1, 1, -1, 1, -1, 1], [2040, 2051, 2046, 2049, 2050, 2047], [1200] * 6, [2900] * 6),
+)
+PARAMETRIC = StewartGeometry.from_parameters(0.065, 0.06, math.radians(20), math.radians(12), 0.04, 0.11)
+
+
+@pytest.mark.parametrize("g", [G, MODIFIED, PARAMETRIC], ids=["published", "modified", "parametric"])
+def test_to_mapping_round_trips_bit_identical(g, tmp_path):
+    import tomli_w
+
+    table = g.to_mapping()
+    again = StewartGeometry.from_mapping({"stewart": table})
+    assert_bit_identical(again, g)
+    assert again.to_mapping() == table
+    # plain Python values only, through a TOML file and back
+    path = tmp_path / "rig.toml"
+    path.write_text(tomli_w.dumps({"stewart": table}))
+    assert_bit_identical(StewartGeometry.from_toml(path), g)
+    explicit = {"horn_length_m", "rod_length_m", "base_anchors_m", "platform_anchors_m", "neutral_height_m"}
+    assert explicit | {"servos"} <= set(table)
+    assert set(table["servos"]) == {"direction", "zero_ticks", "tick_min", "tick_max"}
+    assert not {"base_radius_m", "platform_radius_m", "theta_b_deg", "theta_p_deg"} & set(table)
+    ik = inverse_kinematics(*neutral_pose(g), g)
+    np.testing.assert_array_equal(inverse_kinematics(*neutral_pose(again), again).angles, ik.angles)
+
+
+def test_to_mapping_writes_degrees_where_they_read_back_exactly():
+    table = G.to_mapping()
+    assert table["beta_deg"] == [180.0, 0.0, 300.0, 120.0, 60.0, 240.0]
+    assert (table["servo_min_deg"], table["servo_max_deg"]) == (-50.0, 90.0)
+    assert table["rod_length_m"] == 0.1 and table["servos"]["tick_max"] == [3072, 2617, 3072, 2617, 3072, 2617]
+    modified = MODIFIED.to_mapping()
+    assert (modified["servo_min_rad"], modified["servo_max_rad"]) == (-0.8, 1.3)
+    assert "servo_min_deg" not in modified and modified["rod_length_m"] == 0.105
+    assert modified["servos"]["direction"] == [-1, 1, -1, 1, -1, 1]
+    assert modified["servos"]["zero_ticks"] == [2040, 2051, 2046, 2049, 2050, 2047]
+    assert PARAMETRIC.to_mapping()["beta_rad"] == PARAMETRIC.beta.tolist()
+
+
+def test_angles_in_radians_read_like_degrees():
+    rad = StewartGeometry.from_mapping(
+        {
+            "stewart": {
+                "base_radius_m": 0.065,
+                "platform_radius_m": 0.06,
+                "theta_b_rad": math.radians(20),
+                "theta_p_deg": 12,
+                "servo_max_rad": math.radians(90),
+            }
+        }
+    )
+    deg = StewartGeometry.from_mapping(
+        {"stewart": {"base_radius_m": 0.065, "platform_radius_m": 0.06, "theta_b_deg": 20, "theta_p_deg": 12}}
+    )
+    assert_bit_identical(rad, deg)
+
+
+def test_config_errors_name_the_file_and_key(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text('[stewart]\nrod_length_m = "x"\n')
+    with pytest.raises(ConfigError, match=r"rig\.toml: stewart\.rod_length_m: expected a finite number, got 'x'$"):
+        StewartGeometry.from_toml(path)
+    path.write_text("stewart = 3\n")
+    with pytest.raises(ConfigError, match=r"rig\.toml: stewart: expected a table"):
+        StewartGeometry.from_toml(path)
+
+
+def test_the_example_rig_config_reads_as_the_published_geometry():
+    g = StewartGeometry.from_toml(Path(__file__).parents[1] / "config" / "rig.example.toml")
+    np.testing.assert_allclose(g.base_anchors, G.base_anchors, atol=1e-10)
+    np.testing.assert_allclose(g.beta, G.beta, atol=1e-12)
+    assert g.servos.tick_min.tolist() == G.servos.tick_min.tolist()
+
+
+def test_every_function_needs_the_geometry():
+    with pytest.raises(TypeError, match="needs the geometry"):
+        inverse_kinematics([0, 0, H0], np.eye(3))
+    with pytest.raises(TypeError, match="needs the geometry"):
+        inverse_kinematics([0, 0, H0], euler=[0, 0, 0])
+    ik = inverse_kinematics([0, 0, H0], np.eye(3), G)
+    for call in (
+        lambda: forward_kinematics(np.zeros(6)),
+        lambda: neutral_pose(),
+        lambda: goal_ticks(ik),
+        lambda: PoseBox.paper_validation(),
+        lambda: workspace(n=10),
+    ):
+        with pytest.raises(TypeError):
+            call()
 
 
 def test_pose_error_metrics():

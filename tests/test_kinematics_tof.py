@@ -18,7 +18,8 @@ from prospect_flow.kinematics.tof import (
 )
 
 LAYOUT = ToFLayout.prospect()
-H0 = StewartGeometry.prospect().neutral_height
+STEWART = StewartGeometry.prospect()
+H0 = STEWART.neutral_height
 
 
 def unit(v):
@@ -124,7 +125,7 @@ def test_match_surface_converges_on_a_tilted_plane(seed):
     est = estimate_surface(ray_cast(pose, normal, point))
     assert est.distance == pytest.approx(target, abs=1e-12) and est.tilt < 1e-8
     # the result is a pose the platform can actually take
-    assert inverse_kinematics(pose.translation, pose.rotation).reachable
+    assert inverse_kinematics(pose.translation, pose.rotation, STEWART).reachable
 
 
 def test_match_surface_with_partial_gain_converges_monotonically():

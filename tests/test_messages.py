@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from prospect_flow import topics
-from prospect_flow.bus import Envelope
 from prospect_flow.errors import MessageError
 from prospect_flow.messages import codec, from_ndarray, pb, repeated_array, set_repeated, to_ndarray
-from prospect_flow.recording import McapWriter, RecordingReader
+from prospect_flow.runtime.bus import Envelope
+from prospect_flow.runtime.recording import McapWriter, RecordingReader
 
 
 def _populated(cls: type[Message], i: int) -> Message:
@@ -74,7 +74,7 @@ def test_prospect_messages_carry_join_ids():
     header = pb.Header.DESCRIPTOR.fields_by_name
     assert {"stamp_ns", "scan_id", "viewpoint_index", "acquisition_id"} <= set(header)
     for msg in pb.DESCRIPTOR.message_types_by_name.values():
-        if msg.name not in ("Header", "NdArray", "Clock"):
+        if msg.name not in ("Header", "NdArray", "SkipCount", "Clock"):  # values inside messages; time itself
             assert "header" in msg.fields_by_name, msg.name
 
 

@@ -13,9 +13,9 @@ from contextlib import contextmanager
 import pytest
 
 from prospect_flow import topics
-from prospect_flow.launch import run_scan
+from prospect_flow.apps.scan import run_scan
 from prospect_flow.messages import pb
-from prospect_flow.recording import RecordingReader
+from prospect_flow.runtime.recording import RecordingReader
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
                                 reason="needs root and iproute2 to make network namespaces")
@@ -57,7 +57,7 @@ ROUTER = "tcp/10.251.1.1:7447"
 
 def _in(ns: str, *args: str) -> list[str]:
     """`prospect ARGS` run on host `ns`."""
-    return ["ip", "netns", "exec", ns, sys.executable, "-m", "prospect_flow.cli", *args]
+    return ["ip", "netns", "exec", ns, sys.executable, "-m", "prospect_flow", *args]
 
 
 @contextmanager
@@ -99,7 +99,7 @@ def _cut_sim_host(h1: str, seconds: float) -> None:
 
 def _acquisitions_so_far(path) -> int:
     """Acquisitions in a recording still being written (read record by record, no footer needed)."""
-    from prospect_flow.recording.salvage import ChannelRec, MessageRec, salvage
+    from prospect_flow.runtime.recording.salvage import ChannelRec, MessageRec, salvage
 
     if not path.exists():
         return 0
@@ -117,10 +117,10 @@ def _acquisitions_so_far(path) -> int:
 
 
 def _log(path):
-    """Acquisition ids, scan events, health messages and when the sim's heartbeats arrived."""
+    """Acquisition ids, scan progress, health messages and when the sim's heartbeats arrived."""
     with RecordingReader(path) as r:
         acquisitions = [m.envelope.decode().header.acquisition_id for m in r.messages([topics.ACQUISITION.key])]
-        events = [m.envelope.decode() for m in r.messages([topics.SCAN_EVENT.key])]
+        events = [m.envelope.decode() for m in r.messages([topics.SCAN_PROGRESS.key])]
         health = [m.envelope.decode() for m in r.messages([topics.HEALTH.key])]
         sim_arrivals = [m.log_time_ns for m in r.messages([topics.HEALTH.key_for("sim")])]
     return acquisitions, events, health, sim_arrivals
@@ -180,8 +180,9 @@ def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp
         assert scan.returncode == 0, stderr[-3000:]
     acquisitions, events, health, _ = _log(out / "scan.mcap")
     assert acquisitions == sorted(set(acquisitions))
-    reasons = [e.reason for e in events]
-    assert any("sim stopped answering" in r for r in reasons) and any("sim is back" in r for r in reasons)
+    waited = [e for e in events if e.state == pb.SCAN_WAITING and e.node == "sim"]  # the sim stopped answering
+    back = [e for e in events if e.state == pb.SCAN_ACQUIRING and e.node == "sim"]  # ... and came back
+    assert waited and back and "sim stopped answering" in waited[0].detail
     assert events[-1].state == pb.SCAN_FINISHED
     # the lost samples were counted: by whichever side missed them (the sim misses the sequencer's
     # requests sent while it was cut off; the sequencer misses the sim's heartbeats, unless Zenoh

@@ -4,11 +4,21 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from prospect_flow import topics
-from prospect_flow.bus import InProcessBus
 from prospect_flow.kinematics.stewart import StewartGeometry, inverse_kinematics, neutral_pose
 from prospect_flow.messages import from_ndarray, pb, repeated_array
 from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
-from prospect_flow.node import NodeHost, load_node
+from prospect_flow.rig.document import default_document
+from prospect_flow.runtime.bus import InProcessBus
+
+PUBLISHED = StewartGeometry.prospect()  # the default document's platform
+
+
+def _host(name, bus, **params):
+    """Node `name` hosted with the default scan document (and `params` set on it)."""
+    doc = default_document().with_nodes([name])
+    if params:
+        doc = doc.with_overrides({name: {k: repr(v) for k, v in params.items()}})
+    return doc.host(name, bus)
 
 
 def _collect(bus, *patterns):
@@ -27,29 +37,29 @@ def _target(t, r, acq=1):
 
 def test_kinematics_commands_reachable_poses_and_refuses_the_rest():
     bus = InProcessBus()
-    NodeHost(load_node("kinematics"), bus)
-    got = _collect(bus, topics.SERVO_COMMAND.key, "prospect/node/kinematics/event")
-    t, r = neutral_pose()
+    _host("kinematics", bus)
+    got = _collect(bus, topics.SERVO_COMMAND.key, topics.NODE_ERROR.key_for("kinematics"))
+    t, r = neutral_pose(PUBLISHED)
     bus.publish(topics.STEWART_TARGET.key, _target(t, r, acq=1))
     bus.publish(topics.STEWART_TARGET.key, _target(t + [0, 0, 0.08], r, acq=2))  # far out of reach
     bus.run_until_idle()
-    (topic1, cmd), (topic2, event) = got
+    (topic1, cmd), (topic2, error) = got
     assert topic1 == topics.SERVO_COMMAND.key and cmd.header.acquisition_id == 1 and cmd.command_id == 1
-    expected = inverse_kinematics(t, r).angles
+    expected = inverse_kinematics(t, r, PUBLISHED).angles
     assert np.allclose(repeated_array(cmd.goal_rad), expected)
-    assert list(cmd.goal_ticks) == StewartGeometry.prospect().servos.to_ticks(expected).tolist()
-    assert topic2 == "prospect/node/kinematics/event" and event.header.acquisition_id == 2
-    assert "leg" in event.reason and event.state == pb.SCAN_ERROR
+    assert list(cmd.goal_ticks) == PUBLISHED.servos.to_ticks(expected).tolist()
+    assert topic2 == topics.NODE_ERROR.key_for("kinematics") and error.header.acquisition_id == 2
+    assert "leg" in error.detail and error.code == pb.ERROR_UNREACHABLE_POSE and error.node == "kinematics"
 
 
 def test_kinematics_measures_the_platform_pose_from_present_ticks():
     bus = InProcessBus()
-    NodeHost(load_node("kinematics"), bus)
+    _host("kinematics", bus)
     got = _collect(bus, topics.STEWART_MEASURED.key)
-    g = StewartGeometry.prospect()
-    t = neutral_pose()[0] + [0.002, -0.001, 0.005]
+    g = PUBLISHED
+    t = neutral_pose(g)[0] + [0.002, -0.001, 0.005]
     r = Rotation.from_euler("xyz", [0.05, -0.03, 0.02]).as_matrix()
-    ticks = g.servos.to_ticks(inverse_kinematics(t, r).angles)
+    ticks = g.servos.to_ticks(inverse_kinematics(t, r, g).angles)
     bus.publish(topics.SERVO_STATE.key, pb.ServoState(present_ticks=ticks.tolist()))
     bus.run_until_idle()
     (_, measured), = got
@@ -76,8 +86,8 @@ def test_planner_publishes_object_cloud_and_plan_in_the_cloud_pose_frame():
     msg = point_cloud(in_camera, stamp_ns=5, frame_id="base")
     to_pose(camera_t, camera_r, out=msg.pose)
     bus = InProcessBus()
-    NodeHost(load_node("planner"), bus, params=load_node("planner").Params(voxel_m=0.03))
-    got = _collect(bus, topics.OBJECT_CLOUD.key, topics.PLAN.key, "prospect/node/planner/event")
+    _host("planner", bus, voxel_m=0.03)
+    got = _collect(bus, topics.OBJECT_CLOUD.key, topics.PLAN.key, topics.NODE_ERROR.key_for("planner"))
     bus.publish(topics.CAMERA_POINTS.key, msg)
     bus.run_until_idle()
     assert [t for t, _ in got] == [topics.OBJECT_CLOUD.key, topics.PLAN.key]
@@ -97,7 +107,7 @@ def test_annotator_joins_by_acquisition_id_in_any_order_and_publishes_the_cloud_
     grid = np.stack(np.meshgrid(np.linspace(-0.05, 0.05, 101), np.linspace(-0.05, 0.05, 101)), -1).reshape(-1, 2)
     pts = np.column_stack([grid, np.zeros(len(grid))])
     bus = InProcessBus()
-    NodeHost(load_node("annotator"), bus)
+    _host("annotator", bus)
     got = _collect(bus, topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key)
     bus.publish(topics.OBJECT_CLOUD.key, point_cloud(pts, stamp_ns=0, frame_id="base"))
     down = np.diag([1.0, -1.0, -1.0])  # probe z pointing at -z
@@ -112,7 +122,7 @@ def test_annotator_joins_by_acquisition_id_in_any_order_and_publishes_the_cloud_
             first, second = second, first
         bus.publish(*first)
         bus.publish(*second)
-    bus.publish(topics.SCAN_EVENT.key, pb.ScanEvent(state=pb.SCAN_FINISHED))
+    bus.publish(topics.SCAN_PROGRESS.key, pb.ScanProgress(state=pb.SCAN_FINISHED))
     bus.run_until_idle()
     assoc = [m for t, m in got if t == topics.ASSOCIATION.key]
     assert [a.header.acquisition_id for a in assoc] == [1, 2]
@@ -134,7 +144,7 @@ def test_planned_arm_and_stewart_poses_put_the_probe_on_the_planned_viewpoint():
     rng = np.random.default_rng(3)
     msg = point_cloud(_scene(rng), stamp_ns=5, frame_id="base")
     bus = InProcessBus()
-    NodeHost(load_node("planner"), bus, params=load_node("planner").Params(voxel_m=0.03))
+    _host("planner", bus, voxel_m=0.03)
     got = _collect(bus, topics.PLAN.key)
     bus.publish(topics.CAMERA_POINTS.key, msg)
     bus.run_until_idle()

@@ -10,11 +10,19 @@ import numpy as np
 import pytest
 
 from prospect_flow.errors import ConfigError, PlanningError
-from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
+from prospect_flow.kinematics.stewart import StewartGeometry
+from prospect_flow.planning.viewpoints import (
+    DropReason,
+    PlanConfig,
+    PlanMode,
+    plan_viewpoints,
+    stewart_reachable,
+)
 
 CENTER = np.array([0.10, -0.20, 0.50])
 RADIUS = 0.10
 D = 0.03  # scan distance
+G = StewartGeometry.prospect()
 
 
 def accept_all(translations, rotations):
@@ -38,7 +46,7 @@ def sphere():
 
 @pytest.fixture(scope="module")
 def plan(sphere):
-    return plan_viewpoints(sphere, config=PlanConfig(), reachable=accept_all)
+    return plan_viewpoints(sphere, geometry=G, config=PlanConfig(), reachable=accept_all)
 
 
 def test_normals_point_outward_and_viewpoints_sit_at_scan_distance(plan):
@@ -92,7 +100,7 @@ def test_full_coverage_matches_brute_force(plan, sphere):
 
 
 def test_planning_is_deterministic(sphere, plan):
-    again = plan_viewpoints(sphere, config=PlanConfig(), reachable=accept_all)
+    again = plan_viewpoints(sphere, geometry=G, config=PlanConfig(), reachable=accept_all)
     for name in ("downsampled", "downsampled_normals", "tips", "stewart_rotations", "covered"):
         np.testing.assert_array_equal(getattr(again, name), getattr(plan, name))
 
@@ -100,7 +108,7 @@ def test_planning_is_deterministic(sphere, plan):
 def test_camera_to_base_transform_moves_arm_frames(sphere):
     c, s = math.cos(0.3), math.sin(0.3)
     transform = np.array([[c, -s, 0, 0.4], [s, c, 0, -0.1], [0, 0, 1, 0.2], [0, 0, 0, 1.0]])
-    moved = plan_viewpoints(sphere, camera_to_base=transform, reachable=accept_all)
+    moved = plan_viewpoints(sphere, geometry=G, camera_to_base=transform, reachable=accept_all)
     np.testing.assert_allclose(
         moved.arm_positions_m, (moved.tips + [0, 0, 0.05]) @ transform[:3, :3].T + [0.4, -0.1, 0.2]
     )
@@ -108,7 +116,7 @@ def test_camera_to_base_transform_moves_arm_frames(sphere):
 
 
 def test_three_axis_ablation_points_every_normal_up(sphere, plan):
-    gantry = plan_viewpoints(sphere, config=PlanConfig(mode=PlanMode.THREE_AXIS), reachable=accept_all)
+    gantry = plan_viewpoints(sphere, geometry=G, config=PlanConfig(mode=PlanMode.THREE_AXIS), reachable=accept_all)
     assert gantry.mode is PlanMode.THREE_AXIS
     np.testing.assert_allclose(gantry.normals, np.tile([0, 0, 1.0], (len(gantry), 1)))
     np.testing.assert_allclose(
@@ -121,7 +129,7 @@ def test_three_axis_ablation_points_every_normal_up(sphere, plan):
 
 
 def test_no_rotation_ablation_keeps_positions_but_not_orientation(sphere, plan):
-    poor = plan_viewpoints(sphere, config=PlanConfig(mode=PlanMode.NO_ROTATION), reachable=accept_all)
+    poor = plan_viewpoints(sphere, geometry=G, config=PlanConfig(mode=PlanMode.NO_ROTATION), reachable=accept_all)
     np.testing.assert_allclose(poor.tips, plan.tips)
     np.testing.assert_allclose(
         poor.stewart_rotations, np.broadcast_to(np.eye(3), poor.stewart_rotations.shape)
@@ -138,7 +146,7 @@ def test_unreachable_viewpoints_are_dropped_with_a_reason(sphere, plan):
         seen["shapes"] = translations.shape, rotations.shape
         return max_tilt(limit)(translations, rotations)
 
-    limited = plan_viewpoints(sphere, reachable=judge)
+    limited = plan_viewpoints(sphere, geometry=G, reachable=judge)
     n = len(plan.downsampled)
     assert seen["shapes"] == ((n, 3), (n, 3, 3))
     assert 0 < len(limited) < n and len(limited) + len(limited.dropped) == n
@@ -152,11 +160,11 @@ def test_unreachable_viewpoints_are_dropped_with_a_reason(sphere, plan):
 
 def test_reachability_misuse_and_total_loss_raise(sphere):
     with pytest.raises(PlanningError, match="bool mask"):
-        plan_viewpoints(sphere, reachable=lambda t, r: np.ones(3, dtype=bool))
+        plan_viewpoints(sphere, geometry=G, reachable=lambda t, r: np.ones(3, dtype=bool))
     with pytest.raises(PlanningError, match="all .* viewpoints were dropped"):
-        plan_viewpoints(sphere, reachable=lambda t, r: np.zeros(len(t), dtype=bool))
+        plan_viewpoints(sphere, geometry=G, reachable=lambda t, r: np.zeros(len(t), dtype=bool))
     with pytest.raises(PlanningError, match="non-empty"):
-        plan_viewpoints(np.empty((0, 3)), reachable=accept_all)
+        plan_viewpoints(np.empty((0, 3)), geometry=G, reachable=accept_all)
 
 
 def test_default_reachability_calls_stewart_inverse_kinematics(sphere, monkeypatch):
@@ -174,17 +182,27 @@ def test_default_reachability_calls_stewart_inverse_kinematics(sphere, monkeypat
                 for i in np.flatnonzero(~self.reachable)
             ]
 
-    def inverse_kinematics(translation, rotation, geometry=None):
+    def inverse_kinematics(translation, rotation, geometry):
         calls.append((translation.shape, rotation.shape, geometry))
         return FakeIK(rotation)
 
     fake = types.ModuleType("prospect_flow.kinematics.stewart")
     fake.inverse_kinematics = inverse_kinematics
     monkeypatch.setitem(sys.modules, "prospect_flow.kinematics.stewart", fake)
-    planned = plan_viewpoints(sphere)
-    assert len(calls) == 1 and calls[0][2] is None
+    planned = plan_viewpoints(sphere, geometry=G)
+    assert len(calls) == 1 and calls[0][2] is G  # the planner's geometry, not a default
     assert tilt_of(planned.stewart_rotations).max() < 0.5 and planned.dropped
     assert planned.dropped[0].detail.endswith("rad): leg 3: α above the window")
+
+
+def test_default_reachability_is_the_inverse_kinematics_of_the_given_geometry(sphere):
+    narrow = StewartGeometry(G.base_anchors, G.platform_anchors, G.beta, G.horn_length, G.rod_length,
+                             servo_min=math.radians(-20), servo_max=math.radians(20))
+    published = plan_viewpoints(sphere, geometry=G)
+    limited = plan_viewpoints(sphere, geometry=narrow)
+    assert len(limited) < len(published)
+    same = plan_viewpoints(sphere, geometry=narrow, reachable=lambda t, r: stewart_reachable(t, r, narrow))
+    np.testing.assert_array_equal(same.indices, limited.indices)
 
 
 def test_plan_config_from_mapping():
@@ -208,7 +226,7 @@ def test_flat_patch_normals_face_up_and_tips_hover_at_scan_distance():
     # on a flat patch the centroid direction is tangent everywhere: orientation falls back to `up`
     i, j = np.meshgrid(np.arange(-100, 101), np.arange(-100, 101), indexing="ij")
     patch = np.column_stack([i.ravel(), j.ravel(), np.zeros(i.size)]) * 1e-3
-    flat = plan_viewpoints(patch, reachable=accept_all)
+    flat = plan_viewpoints(patch, geometry=G, reachable=accept_all)
     np.testing.assert_allclose(
         flat.downsampled_normals, np.tile([0, 0, 1.0], (len(flat.downsampled), 1)), atol=1e-9
     )

@@ -7,10 +7,10 @@ import pytest
 from conftest import prospect
 
 from prospect_flow import topics
-from prospect_flow.bus import Envelope, InProcessBus
 from prospect_flow.errors import RecordingError
 from prospect_flow.messages import pb
-from prospect_flow.recording import McapWriter, RecordConfig, Recorder, RecordingReader, info, recover
+from prospect_flow.runtime.bus import Envelope, InProcessBus
+from prospect_flow.runtime.recording import McapWriter, RecordConfig, Recorder, RecordingReader, info, recover
 
 
 def _write(path, n=300, *, chunk_size=2048, topic=topics.SPECTRUM_RAW.key):

@@ -9,20 +9,16 @@ import pytest
 from conftest import ROOT, prospect, spawn, wait_for_line
 
 from prospect_flow import topics
-from prospect_flow.bus.zenoh_bus import ZenohBus
+from prospect_flow.apps.demo import run_demo
+from prospect_flow.apps.graph import reprocess_recording
 from prospect_flow.errors import ConfigError
-from prospect_flow.launch import run_demo, sync
 from prospect_flow.messages import pb
-from prospect_flow.node import load_node
-from prospect_flow.recording import RecordingReader, info
-from prospect_flow.replay import node_specs, reprocess, verify
+from prospect_flow.runtime.bus.zenoh_bus import ZenohBus
+from prospect_flow.runtime.recording import RecordingReader, info
+from prospect_flow.runtime.replay import verify
+from prospect_flow.runtime.supervisor import sync
 
 COMMITTED = ROOT / "recordings" / "demo.mcap"
-
-
-def _specs(path, names, **kw):
-    with RecordingReader(path) as r:
-        return node_specs(names, r.node_infos(), registry=load_node, **kw)
 
 
 def test_live_multiprocess_demo_is_reproduced_by_replay(demo_recording, tmp_path):
@@ -38,10 +34,9 @@ def test_live_multiprocess_demo_is_reproduced_by_replay(demo_recording, tmp_path
 
 @pytest.mark.parametrize("nodes", [["calibrator"], ["demo_spectrometer", "calibrator"]])
 def test_two_replays_are_byte_identical_and_match_the_recording(nodes, tmp_path):
-    specs = _specs(COMMITTED, nodes)
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    ra = reprocess(COMMITTED, a, specs)
-    reprocess(COMMITTED, b, specs)
+    ra = reprocess_recording(COMMITTED, a, nodes).result  # the nodes rebuilt from the recording's document
+    reprocess_recording(COMMITTED, b, nodes)
     assert a.read_bytes() == b.read_bytes()
     divergence, compared = verify(COMMITTED, a, ra.derived_patterns())
     assert divergence is None
@@ -62,12 +57,13 @@ def test_verify_names_the_first_divergent_message(tmp_path):
 
 
 def test_replay_rejects_wrong_params_and_unknown_nodes(tmp_path):
-    with pytest.raises(ConfigError, match="calibrator.nope: unknown parameter"):
-        _specs(COMMITTED, ["calibrator"], overrides={"calibrator": {"nope": "1"}})
-    with pytest.raises(ConfigError, match="calibrator.captures: expected int"):
-        _specs(COMMITTED, ["calibrator"], overrides={"calibrator": {"captures": "ten"}})
+    with pytest.raises(ConfigError, match="calibrator.nope: unknown option"):
+        reprocess_recording(COMMITTED, tmp_path / "x.mcap", ["calibrator"], overrides={"calibrator": {"nope": "1"}})
+    with pytest.raises(ConfigError, match="calibrator.captures: expected an integer"):
+        reprocess_recording(COMMITTED, tmp_path / "x.mcap", ["calibrator"],
+                            overrides={"calibrator": {"captures": "ten"}})
     out = prospect("replay", str(COMMITTED), "--nodes", "teleporter", "--out", str(tmp_path / "x.mcap"))
-    assert out.returncode == 2 and "unknown node 'teleporter'" in out.stderr
+    assert out.returncode == 2 and "--nodes teleporter: not in the recording's scan" in out.stderr
 
 
 def test_inprocess_demo_round_trip(tmp_path):
@@ -126,11 +122,11 @@ def test_sigkilled_recorder_loses_under_one_second(zenoh_port, tmp_path):
     assert "recovered" in out.stdout
 
 
-def test_calibrator_reports_a_saturated_sample_as_a_scan_event_and_carries_on(tmp_path):
+def test_calibrator_reports_a_saturated_sample_as_a_node_error_and_carries_on(tmp_path):
     src = tmp_path / "saturated.mcap"
-    from prospect_flow.recording import McapWriter
+    from prospect_flow.runtime.recording import McapWriter
 
-    with RecordingReader(COMMITTED) as r, McapWriter(src) as w:
+    with RecordingReader(COMMITTED) as r, McapWriter(src, metadata=r.metadata()) as w:
         n_samples = 0
         for rec in r.messages():
             env = rec.envelope
@@ -142,13 +138,13 @@ def test_calibrator_reports_a_saturated_sample_as_a_scan_event_and_carries_on(tm
                         m.counts[40] = m.max_count
                         env = env._replace(payload=m.SerializeToString())
             w.write(env, rec.log_time_ns)
-    result = reprocess(src, tmp_path / "out.mcap", _specs(src, ["calibrator"]))
+    result = reprocess_recording(src, tmp_path / "out.mcap", ["calibrator"]).result
     assert result.derived[topics.SPECTRUM_CALIBRATED.key] == n_samples - 1
-    events = topics.NODE_EVENT.key_for("calibrator")
-    assert result.derived[events] == 1
+    errors = topics.NODE_ERROR.key_for("calibrator")
+    assert result.derived[errors] == 1
     with RecordingReader(tmp_path / "out.mcap") as r:
-        (event,) = [pb.ScanEvent.FromString(m.envelope.payload) for m in r.messages([events])]
-    assert event.state == pb.SCAN_ERROR and "saturated" in event.reason and event.source == "calibrator"
+        (error,) = [pb.NodeError.FromString(m.envelope.payload) for m in r.messages([errors])]
+    assert error.code == pb.ERROR_CALIBRATION_FAILED and "saturated" in error.detail and error.node == "calibrator"
 
 
 def test_barrier_returns_for_a_recorder_that_started_late(zenoh_port, tmp_path):

@@ -7,13 +7,13 @@ import rerun.chunk as rc
 from conftest import ROOT, prospect
 
 from prospect_flow import topics
-from prospect_flow.launch import run_scan
+from prospect_flow.apps.check import check
+from prospect_flow.apps.graph import reprocess_recording
+from prospect_flow.apps.scan import run_scan
 from prospect_flow.messages import from_ndarray, pb
-from prospect_flow.node import load_node
-from prospect_flow.recording import McapWriter, RecordingReader
-from prospect_flow.recording.check import check
-from prospect_flow.recording.clouds import load_mcap
-from prospect_flow.replay import node_specs, reprocess, verify
+from prospect_flow.runtime.recording import McapWriter, RecordingReader
+from prospect_flow.runtime.replay import verify
+from prospect_flow.spectral.storage import load_mcap
 
 SCANS = sorted((ROOT / "recordings").glob("scan-*.mcap"))
 REPROCESSED = ["planner", "calibrator", "annotator"]
@@ -73,9 +73,7 @@ def test_scan_view_holds_the_cloud_viewpoints_and_spectra(live_checker):
 
 @pytest.mark.parametrize("recording", SCANS, ids=[p.stem for p in SCANS])
 def test_replay_reproduces_every_committed_scan(recording, tmp_path):
-    with RecordingReader(recording) as r:
-        specs = node_specs(REPROCESSED, r.node_infos(), registry=load_node)
-    result = reprocess(recording, tmp_path / "re.mcap", specs)
+    result = reprocess_recording(recording, tmp_path / "re.mcap", REPROCESSED).result  # from the file alone
     divergence, compared = verify(recording, tmp_path / "re.mcap", result.derived_patterns())
     assert divergence is None, str(divergence)
     assert compared[topics.SPECTRAL_CLOUD.key] == 1 and compared[topics.ASSOCIATION.key] > 3
@@ -104,9 +102,10 @@ def test_check_passes_on_committed_scans(recording):
 
 
 def _doctor(src, dst, topic, change):
-    """Copy a recording, applying `change(msg) -> msg | None` to the first message on `topic`."""
+    """Copy a recording (and its scan document), applying `change(msg) -> msg | None` to the first message
+    on `topic`."""
     done = False
-    with RecordingReader(src) as r, McapWriter(dst) as w:
+    with RecordingReader(src) as r, McapWriter(dst, metadata=r.metadata()) as w:
         for rec in r.messages():
             env = rec.envelope
             if env.topic == topic and not done:
@@ -160,7 +159,7 @@ def test_check_fails_on_doctored_logs(tmp_path, topic, change, rule):
 
 def test_check_names_an_acquisition_without_its_raw_sample(tmp_path):
     src, bad = ROOT / "recordings" / "scan-checker.mcap", tmp_path / "bad.mcap"
-    with RecordingReader(src) as r, McapWriter(bad) as w:
+    with RecordingReader(src) as r, McapWriter(bad, metadata=r.metadata()) as w:
         dropped = None
         for rec in r.messages():
             env = rec.envelope

@@ -10,15 +10,15 @@ import pytest
 from conftest import free_port, spawn, wait_for_line
 
 from prospect_flow import topics
-from prospect_flow.bus.security import AccessPolicy, write_security_config
-from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
+from prospect_flow.apps.security import AccessPolicy, write_security_config
 from prospect_flow.errors import ConfigError
 from prospect_flow.messages import pb
+from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
 
 PUBLISH = textwrap.dedent("""
     import sys
     from pathlib import Path
-    from prospect_flow.bus.zenoh_bus import ZenohBus, ZenohConfig
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
     from prospect_flow.messages import pb
     from prospect_flow import topics
     config, command_id = Path(sys.argv[1]), int(sys.argv[2])
@@ -69,7 +69,7 @@ def test_only_the_kinematics_role_reaches_the_servo_node(secured):
         intruder = _publish(paths["observer"], 666)  # authenticated, but not allowed to command servos
         assert intruder.returncode == 0, intruder.stderr
         assert got_all.wait(10)
-        assert bus.dispatcher.drain()
+        assert bus.drain()
     assert commands == [1]  # the observer's servo command was dropped by the router
     assert sorted(ranges) == [1, 666]  # its other publications pass
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,16 +12,25 @@ from prospect_flow.drivers.protocols import Arm, DepthCamera, ServoBus, Spectrom
 from prospect_flow.errors import ConfigError, DriverError, UnreachablePoseError
 from prospect_flow.kinematics.metrics import pose_error_stats
 from prospect_flow.kinematics.rotations import euler_zyx_to_matrix
-from prospect_flow.kinematics.stewart import PoseBox, forward_kinematics, goal_ticks, inverse_kinematics
+from prospect_flow.kinematics.stewart import (
+    PoseBox,
+    StewartGeometry,
+    forward_kinematics,
+    goal_ticks,
+    inverse_kinematics,
+)
 from prospect_flow.kinematics.tof import VL53L4CDStatus, estimate_surface
-from prospect_flow.sim import ServoSimConfig, SimRig, SimRigConfig
+from prospect_flow.sim import CameraSimConfig, ServoSimConfig, SimRig, SimRigConfig, World
 
 SECOND = 1_000_000_000
 DOWN = np.array([0.0, 0.0, -1.0])
 
 
+GEOMETRY = StewartGeometry.prospect()
+
+
 def rig_for(scene: str = "checker", **kwargs) -> SimRig:
-    return SimRig(SimRigConfig(scene=scene, n_points=150_000, **kwargs))
+    return SimRig(SimRigConfig(scene=scene, n_points=150_000, **kwargs), geometry=GEOMETRY)
 
 
 def probe_over(rig: SimRig, point, height: float, axis=DOWN) -> None:
@@ -104,7 +114,7 @@ def test_backlash_makes_fk_of_present_differ_from_commanded_by_millimetres():
     for i in ok:
         rig.servos.write_goal_ticks(goal_ticks(inverse_kinematics(tr[i], geometry=g, euler=eu[i]), g))
         rig.wait_until_settled()
-        t, r = forward_kinematics(g.servos.to_angles(rig.servos.read_present_ticks()), g)
+        t, r = forward_kinematics(g.servos.to_angles(rig.servos.read_present_ticks()), geometry=g)
         fk_t.append(t)
         fk_r.append(r)
         true_t.append(rig.platform_pose().translation)
@@ -252,9 +262,49 @@ def test_same_seed_same_samples_and_devices_do_not_share_noise():
 
 
 def test_rig_config_from_mapping():
-    cfg = SimRigConfig.from_mapping({"scene": "slab", "seed": 5, "servo": {"backlash_rad": 0.0}})
-    assert (cfg.scene, cfg.seed, cfg.servo.backlash_rad) == ("slab", 5, 0.0)
+    cfg = SimRigConfig.from_mapping({"scene": "slab", "servo": {"backlash_rad": 0.0}})
+    assert (cfg.scene, cfg.seed, cfg.servo.backlash_rad) == ("slab", 0, 0.0)
     with pytest.raises(ConfigError, match="sim.tof.bogus"):
         SimRigConfig.from_mapping({"tof": {"bogus": 1}})
+    with pytest.raises(ConfigError, match=r"sim\.seed: unknown option.*the world's seed is \[scan\]\.seed"):
+        SimRigConfig.from_mapping({"scene": "slab", "seed": 5})
+    with pytest.raises(ConfigError, match="sim.camera.scale"):
+        SimRigConfig.from_mapping({"camera": {"scale": 0.0}})
     with pytest.raises(ConfigError, match="unknown scene"):
-        SimRig(SimRigConfig(scene="moon"))
+        SimRig(SimRigConfig(scene="moon"), geometry=GEOMETRY)
+    with pytest.raises(ConfigError, match="StewartGeometry"):
+        SimRig(SimRigConfig(), geometry=None)
+
+
+def test_rig_config_to_mapping_round_trips_without_the_seed():
+    cfg = SimRigConfig(
+        scene="boulder",
+        n_points=123_456,
+        seed=9,
+        scene_center_m=(0.25, -0.05),
+        servo=ServoSimConfig(backlash_rad=0.0, transaction_ns=2_000_000),
+        camera=CameraSimConfig(scale=0.25, target_m=(0.3, 0.0, 0.0), fx=500.0),
+    )
+    table = cfg.to_mapping()
+    assert "seed" not in table and table["camera"]["scale"] == 0.25
+    assert SimRigConfig.from_mapping(table) == dataclasses.replace(cfg, seed=0)
+    assert SimRigConfig.from_mapping(SimRigConfig().to_mapping()) == SimRigConfig()
+
+
+def test_camera_scale_scales_resolution_and_focal_lengths():
+    rig = rig_for("boulder", camera=CameraSimConfig(scale=0.25))
+    cam, c = rig.camera, rig.config.camera
+    assert (cam.width, cam.height, cam.fx, cam.fy) == (160, 144, 126.0, 126.0)
+    cloud = cam.capture()
+    assert 0.5 * cam.width * cam.height < cloud.shape[0] < cam.width * cam.height
+    assert (c.width, c.height) == (640, 576)  # the config keeps the full-resolution intrinsics
+    with pytest.raises(ConfigError, match="scale"):
+        CameraSimConfig(scale=-1.0)
+
+
+def test_the_rig_is_a_world_with_devices_and_takes_its_geometry():
+    rig = rig_for()
+    assert isinstance(rig.world, World) and rig.geometry is GEOMETRY
+    assert rig.clock is rig.world.clock and rig.scene is rig.world.scene
+    with pytest.raises(TypeError):
+        SimRig(SimRigConfig(n_points=150_000))  # no default geometry

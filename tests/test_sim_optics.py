@@ -9,6 +9,7 @@ import pytest
 
 from prospect_flow.errors import CalibrationError, DriverError
 from prospect_flow.kinematics.rotations import rotvec_to_matrix
+from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.sim import SimRig, SimRigConfig
 from prospect_flow.spectral.calibration import RawSpectrum, ReferenceKind, calibrate, make_reference
 from prospect_flow.spectral.sam import sam as spectral_angle
@@ -20,7 +21,7 @@ RED_NEIGHBOURS = ("green", "yellow", "moderate red", "neutral 6.5")
 
 
 def checker_rig(**kwargs) -> SimRig:
-    return SimRig(SimRigConfig(scene="checker", n_points=150_000, **kwargs))
+    return SimRig(SimRigConfig(scene="checker", n_points=150_000, **kwargs), geometry=StewartGeometry.prospect())
 
 
 def over(rig: SimRig, patch: str, height: float, axis=DOWN) -> None:

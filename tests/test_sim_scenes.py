@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from prospect_flow.errors import ConfigError
+from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.kinematics.tof import estimate_surface
 from prospect_flow.planning.viewpoints import PlanConfig, plan_from_raw
 from prospect_flow.sim import PartKind, SimRig, SimRigConfig, build_scene
@@ -92,11 +93,11 @@ def test_unknown_scene_is_a_config_error():
 
 def test_camera_cloud_plans_viewpoints_that_land_on_the_object():
     """Depth frame → preprocessing → Algorithm 1 → probe placed at a viewpoint: frames line up."""
-    rig = SimRig(SimRigConfig(scene="boulder", n_points=150_000))
+    rig = SimRig(SimRigConfig(scene="boulder", n_points=150_000), geometry=StewartGeometry.prospect())
     cloud = rig.camera.capture()
     up = rig.camera_pose.rotation.T @ np.array([0.0, 0.0, 1.0])  # world up in the camera frame
     config = PlanConfig(voxel_size_m=0.05, up=tuple(up))
-    clean, plan = plan_from_raw(cloud, config=config, camera_to_base=rig.camera_to_base)
+    clean, plan = plan_from_raw(cloud, config=config, camera_to_base=rig.camera_to_base, geometry=rig.geometry)
     assert len(plan) >= 5
     to_world = rig.camera_to_base
     tips = plan.tips @ to_world[:3, :3].T + to_world[:3, 3]

@@ -110,7 +110,7 @@ def test_ply_loader_refuses_other_files(tmp_path):
 
 
 def test_mcap_round_trip_is_bit_exact(tmp_path):
-    from prospect_flow.recording.clouds import load_mcap, save_mcap
+    from prospect_flow.spectral.storage import load_mcap, save_mcap
 
     rng = np.random.default_rng(5)
     cloud = SpectralCloud(rng.normal(size=(500, 3)), wavelengths_nm=np.linspace(500, 1100, 16))

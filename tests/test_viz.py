@@ -9,7 +9,7 @@ from conftest import ROOT, prospect
 from prospect_flow import topics
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.messages.geometry import point_cloud, to_pose
-from prospect_flow.recording import McapWriter
+from prospect_flow.runtime.recording import McapWriter
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
 from prospect_flow.viz.rerun_view import UNOBSERVED_RGB, build_view, pseudo_colour
 

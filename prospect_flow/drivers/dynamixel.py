@@ -5,23 +5,27 @@ position limits, the profile and the position gains, holds the present position 
 Goals outside the tick window are refused before a byte is written. A servo that reports a hardware
 error is logged, rebooted and configured again; ``close()`` turns torque off.
 
-    with DynamixelBus("/dev/ttyUSB0") as bus:
+    cal = geometry.servos  # the goal window IK checks against is the one the bus enforces
+    with DynamixelBus(DynamixelConfig("/dev/ttyUSB0"), tick_min=cal.tick_min, tick_max=cal.tick_max) as bus:
         bus.write_goal_ticks(ticks)
         present = bus.read_present_ticks()
+
+dynamixel_sdk is imported when a bus opens, not with this module: a rig config embeds DynamixelConfig.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import termios
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Protocol
 
-import dynamixel_sdk as dxl
 import numpy as np
 import serial
 from numpy.typing import ArrayLike
@@ -37,8 +41,7 @@ from prospect_flow.drivers.xl330 import (
     Reg,
     Register,
 )
-from prospect_flow.errors import ConfigError, DriverError
-from prospect_flow.kinematics.stewart import ServoCalibration, StewartGeometry
+from prospect_flow.errors import ConfigError, DriverError, GoalRefusedError
 
 __all__ = [
     "DynamixelBus",
@@ -67,7 +70,7 @@ class MissingServoError(DynamixelCommError):
         self.ids = ids
 
 
-class ServoWindowError(DriverError):
+class ServoWindowError(GoalRefusedError):
     """Goal ticks outside the tick window; nothing was written. ``violations`` = (id, goal, min, max)."""
 
     def __init__(self, message: str, violations: tuple[tuple[int, int, int, int], ...]) -> None:
@@ -95,49 +98,47 @@ class PacketHandlerLike(Protocol):
     def getRxPacketError(self, error: int) -> str: ...
 
 
-class _PortHandler(dxl.PortHandler):
-    """The SDK's port with a configurable USB latency: packet timeout = bytes·t_byte + 2·latency + 2 ms."""
+@functools.cache
+def _sdk() -> tuple[ModuleType, type]:
+    """dynamixel_sdk, and its port class with a configurable USB latency."""
+    import dynamixel_sdk
 
-    def __init__(self, port_name: str, latency_ms: float) -> None:
-        super().__init__(port_name)
-        self.latency_ms = latency_ms
+    class PortHandler(dynamixel_sdk.PortHandler):
+        """Packet timeout = bytes·t_byte + 2·latency + 2 ms (the SDK assumes a fixed 16 ms latency)."""
 
-    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
-        self.packet_start_time = self.getCurrentTime()
-        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+        def __init__(self, port_name: str, latency_ms: float) -> None:
+            super().__init__(port_name)
+            self.latency_ms = latency_ms
+
+        def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 - SDK name
+            self.packet_start_time = self.getCurrentTime()
+            self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + 2.0
+
+    return dynamixel_sdk, PortHandler
 
 
 # --- configuration ---------------------------------------------------------------------------------
 
 
-def _per_servo(value: ArrayLike, n: int, name: str) -> tuple[int, ...]:
-    raw = np.asarray(value)
-    try:
-        arr = np.broadcast_to(raw, (n,))
-    except ValueError as e:
-        raise ConfigError(f"dynamixel.{name}: expected one value or {n}, got {raw.tolist()}") from e
-    if not np.all(np.isfinite(arr.astype(float))) or np.any(arr != np.round(arr)):
-        raise ConfigError(f"dynamixel.{name}: expected integers, got {raw.tolist()}")
-    return tuple(int(v) for v in arr)
-
-
 @dataclass(frozen=True, slots=True)
 class DynamixelConfig:
-    """Bus and servo settings. Units: ticks (4096/rev), profile velocity 0.229 rev/min, profile
-    acceleration 214.577 rev/min² (0 = unlimited for both), gains in the servo's raw units."""
+    """Bus and servo settings (a rig's ``[servo.dynamixel]``). Units: profile velocity 0.229 rev/min,
+    profile acceleration 214.577 rev/min² (0 = unlimited for both), gains in the servo's raw units.
 
-    port: str
+    The goal tick window is not among them: it is the servo calibration's (``[stewart.servos]``),
+    given to :class:`DynamixelBus` with the config. Errors name the field; a rig prefixes its section.
+    """
+
+    port: str = "/dev/ttyUSB0"
     baudrate: int = DEFAULT_BAUDRATE
     ids: tuple[int, ...] = DEFAULT_IDS
-    tick_min: tuple[int, ...] = ()
-    tick_max: tuple[int, ...] = ()
     profile_velocity: int = 100
     profile_acceleration: int = 20
     position_p_gain: int = 400
     position_i_gain: int = 0
     position_d_gain: int = 0
     latency_ms: float = 16.0  # USB-serial latency timer (U2D2/FTDI default 16 ms)
-    model_number: int | None = MODEL_NUMBER
+    model_number: int = MODEL_NUMBER  # every servo must report it when pinged
     reboot_on_error: bool = True
     boot_timeout_s: float = 2.0
     retries: int = 1  # extra attempts of a ping, read or single-servo write that got no valid status
@@ -145,35 +146,40 @@ class DynamixelConfig:
     def __post_init__(self) -> None:
         ids = tuple(int(i) for i in self.ids)
         if not ids or len(set(ids)) != len(ids) or not all(0 <= i <= 252 for i in ids):
-            raise ConfigError(f"dynamixel.ids: expected distinct ids in 0..252, got {list(self.ids)}")
+            raise ConfigError(f"ids: expected distinct ids in 0..252, got {list(self.ids)}")
         object.__setattr__(self, "ids", ids)
         if self.baudrate not in SUPPORTED_BAUDRATES:
-            raise ConfigError(f"dynamixel.baudrate: {self.baudrate} is not one of {list(SUPPORTED_BAUDRATES)}")
-        if not self.tick_min or not self.tick_max:
-            geometry = StewartGeometry.prospect()  # the published window, α ∈ [−50°, 90°]
-            default = geometry.servos or ServoCalibration.for_window(geometry.servo_min, geometry.servo_max)
-            lo = self.tick_min or tuple(default.tick_min.tolist())
-            hi = self.tick_max or tuple(default.tick_max.tolist())
-        else:
-            lo, hi = self.tick_min, self.tick_max
-        lo, hi = _per_servo(lo, len(ids), "tick_min"), _per_servo(hi, len(ids), "tick_max")
-        # Position mode spans one revolution, 0..4095, as ServoCalibration requires.
-        if any(a < 0 or b > TICKS_PER_REV - 1 or a >= b for a, b in zip(lo, hi, strict=True)):
-            raise ConfigError(
-                f"dynamixel.tick_min/tick_max: need 0 <= tick_min < tick_max <= {TICKS_PER_REV - 1}, got {lo} .. {hi}"
-            )
-        object.__setattr__(self, "tick_min", lo)
-        object.__setattr__(self, "tick_max", hi)
-        for name in ("profile_velocity", "profile_acceleration"):
-            if not 0 <= getattr(self, name) <= 32767:
-                raise ConfigError(f"dynamixel.{name}: expected 0..32767, got {getattr(self, name)}")
-        for name in ("position_p_gain", "position_i_gain", "position_d_gain"):
-            if not 0 <= getattr(self, name) <= 16383:
-                raise ConfigError(f"dynamixel.{name}: expected 0..16383, got {getattr(self, name)}")
-        if not self.latency_ms > 0 or not self.boot_timeout_s > 0:
-            raise ConfigError("dynamixel.latency_ms and boot_timeout_s must be positive")
-        if not 0 <= self.retries <= 10:
-            raise ConfigError(f"dynamixel.retries: expected 0..10, got {self.retries}")
+            raise ConfigError(f"baudrate: {self.baudrate} is not one of {list(SUPPORTED_BAUDRATES)}")
+        ranges = {"profile_velocity": 32767, "profile_acceleration": 32767, "position_p_gain": 16383,
+                  "position_i_gain": 16383, "position_d_gain": 16383, "model_number": 65535, "retries": 10}
+        for name, hi in ranges.items():
+            if not 0 <= getattr(self, name) <= hi:
+                raise ConfigError(f"{name}: expected 0..{hi}, got {getattr(self, name)}")
+        for name in ("latency_ms", "boot_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+
+
+def _tick_window(tick_min: ArrayLike, tick_max: ArrayLike, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The goal window as two (n,) int64 arrays, from one value or one per servo each."""
+    out = []
+    for name, value in (("tick_min", tick_min), ("tick_max", tick_max)):
+        raw = np.asarray(value)
+        try:
+            arr = np.broadcast_to(raw, (n,))
+        except ValueError as e:
+            raise ConfigError(f"{name}: expected one value or {n}, got {raw.tolist()}") from e
+        if not np.all(np.isfinite(arr.astype(float))) or np.any(arr != np.round(arr)):
+            raise ConfigError(f"{name}: expected integers, got {raw.tolist()}")
+        out.append(arr.astype(np.int64))
+    lo, hi = out
+    # Position mode spans one revolution, 0..4095, as ServoCalibration requires.
+    if np.any(lo < 0) or np.any(hi > TICKS_PER_REV - 1) or np.any(lo >= hi):
+        raise ConfigError(
+            f"tick_min/tick_max: need 0 <= tick_min < tick_max <= {TICKS_PER_REV - 1}, "
+            f"got {lo.tolist()} .. {hi.tolist()}"
+        )
+    return lo, hi
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,65 +209,22 @@ def _signed32(value: int) -> int:
 
 
 class DynamixelBus(Device):
-    """XL330 servos on one bus; a context manager. See the module docstring for what opening does."""
+    """XL330 servos on one bus; a context manager. See the module docstring for what opening does.
+
+    ``tick_min``/``tick_max`` are the goal window, one value or one per servo: the rig's servo
+    calibration (``StewartGeometry.servos``), so the bus refuses exactly what IK refuses. A bad window
+    raises ConfigError before the port is opened.
+    """
 
     def __init__(
         self,
-        port: str,
+        config: DynamixelConfig,
         *,
-        baudrate: int = DEFAULT_BAUDRATE,
-        ids: Sequence[int] = DEFAULT_IDS,
-        tick_min: ArrayLike = (),
-        tick_max: ArrayLike = (),
-        profile_velocity: int = 100,
-        profile_acceleration: int = 20,
-        position_p_gain: int = 400,
-        position_i_gain: int = 0,
-        position_d_gain: int = 0,
-        latency_ms: float = 16.0,
-        model_number: int | None = MODEL_NUMBER,
-        reboot_on_error: bool = True,
-        boot_timeout_s: float = 2.0,
-        retries: int = 1,
+        tick_min: ArrayLike,
+        tick_max: ArrayLike,
         clock: Callable[[], int] = time.time_ns,
     ) -> None:
-        def ticks(v: ArrayLike) -> tuple[int, ...]:
-            arr = np.atleast_1d(np.asarray(v))
-            return tuple(arr.tolist()) if arr.size else ()
-
-        config = DynamixelConfig(
-            port,
-            baudrate,
-            tuple(ids),
-            ticks(tick_min),
-            ticks(tick_max),
-            profile_velocity,
-            profile_acceleration,
-            position_p_gain,
-            position_i_gain,
-            position_d_gain,
-            latency_ms,
-            model_number,
-            reboot_on_error,
-            boot_timeout_s,
-            retries,
-        )
-        self._open(config, clock)
-
-    @classmethod
-    def from_config(cls, config: DynamixelConfig, *, clock: Callable[[], int] = time.time_ns) -> DynamixelBus:
-        bus = cls.__new__(cls)
-        bus._open(config, clock)
-        return bus
-
-    @classmethod
-    def from_calibration(cls, port: str, calibration: ServoCalibration, **options: object) -> DynamixelBus:
-        """A bus whose tick window is the calibration's (the window IK goals are checked against)."""
-        return cls(port, tick_min=calibration.tick_min, tick_max=calibration.tick_max, **options)  # type: ignore[arg-type]
-
-    # --- opening -------------------------------------------------------------------------------------
-
-    def _open(self, config: DynamixelConfig, clock: Callable[[], int]) -> None:
+        self._tick_min, self._tick_max = _tick_window(tick_min, tick_max, len(config.ids))
         self.config = config
         self.ids = config.ids
         self._name = f"Dynamixel bus {config.port}"
@@ -269,10 +232,9 @@ class DynamixelBus(Device):
         self._lock = threading.RLock()
         self._faults: list[HardwareFault] = []
         self._missing: tuple[int, ...] = ()
-        self._tick_min = np.asarray(config.tick_min, dtype=np.int64)
-        self._tick_max = np.asarray(config.tick_max, dtype=np.int64)
-        self._port: PortHandlerLike = _PortHandler(config.port, config.latency_ms)
-        self._ph: PacketHandlerLike = dxl.PacketHandler(2.0)
+        self._dxl, port_handler = _sdk()
+        self._port: PortHandlerLike = port_handler(config.port, config.latency_ms)
+        self._ph: PacketHandlerLike = self._dxl.PacketHandler(2.0)
         try:
             opened = self._port.openPort() and self._port.setBaudRate(config.baudrate)
         except (serial.SerialException, OSError, termios.error) as e:
@@ -296,11 +258,11 @@ class DynamixelBus(Device):
             for _ in range(1 + self.config.retries):
                 with self._io(servo_id, "ping"):
                     model, result, _ = self._ph.ping(self._port, servo_id)
-                if result == dxl.COMM_SUCCESS:
+                if result == self._dxl.COMM_SUCCESS:
                     break
-            if result != dxl.COMM_SUCCESS:
+            if result != self._dxl.COMM_SUCCESS:
                 missing.append(servo_id)
-            elif self.config.model_number is not None and model != self.config.model_number:
+            elif model != self.config.model_number:
                 wrong.append(f"servo {servo_id} is model {model}")
         if missing:
             self._missing = tuple(missing)
@@ -312,7 +274,8 @@ class DynamixelBus(Device):
             )
         if wrong:
             raise DynamixelCommError(
-                f"{'; '.join(wrong)}, expected model {self.config.model_number} (XL330-M288-T): "
+                f"{'; '.join(wrong)}, expected model {self.config.model_number}"
+                f"{' (XL330-M288-T)' if self.config.model_number == MODEL_NUMBER else ''}: "
                 "fix the ids or set model_number"
             )
 
@@ -365,7 +328,7 @@ class DynamixelBus(Device):
             ) from e
 
     def _check(self, servo_id: int, what: str, result: int, error: int) -> None:
-        if result != dxl.COMM_SUCCESS:
+        if result != self._dxl.COMM_SUCCESS:
             raise DynamixelCommError(
                 f"servo {servo_id}: {what}: {self._ph.getTxRxResult(result)} "
                 f"(timeout {self._timeout_hint()}); check its cable and power"
@@ -381,7 +344,7 @@ class DynamixelBus(Device):
         for _ in range(1 + self.config.retries):
             with self._io(servo_id, what):
                 data, result, error = self._ph.readTxRx(self._port, servo_id, reg.address, reg.size)
-            if result == dxl.COMM_SUCCESS:
+            if result == self._dxl.COMM_SUCCESS:
                 break
         self._check(servo_id, what, result, error)
         return int.from_bytes(bytes(data), "little")
@@ -392,21 +355,21 @@ class DynamixelBus(Device):
         for _ in range(1 + self.config.retries):  # a register write is idempotent
             with self._io(servo_id, what):
                 result, error = self._ph.writeTxRx(self._port, servo_id, reg.address, reg.size, _le(value, reg.size))
-            if result == dxl.COMM_SUCCESS:
+            if result == self._dxl.COMM_SUCCESS:
                 break
         self._check(servo_id, what, result, error)
         return error
 
     def _sync_read(self, reg: Register) -> np.ndarray:
-        group = dxl.GroupSyncRead(self._port, self._ph, reg.address, reg.size)
+        group = self._dxl.GroupSyncRead(self._port, self._ph, reg.address, reg.size)
         for servo_id in self.ids:
             group.addParam(servo_id)
         for _ in range(1 + self.config.retries):
             with self._io(None, f"sync read of address {reg.address}"):
                 result = group.txRxPacket()
-            if result == dxl.COMM_SUCCESS:
+            if result == self._dxl.COMM_SUCCESS:
                 break
-        if result != dxl.COMM_SUCCESS:
+        if result != self._dxl.COMM_SUCCESS:
             silent = [i for i in self.ids if not group.data_dict.get(i)]  # answered ids hold their data
             who = f"servo {silent[0]}" if silent else "the servo bus"
             raise DynamixelCommError(
@@ -436,12 +399,12 @@ class DynamixelBus(Device):
             )
             detail = "; ".join(f"servo {i}: {g} not in {lo}..{hi}" for i, g, lo, hi in violations)
             raise ServoWindowError(f"goal ticks outside the tick window, nothing was sent: {detail}", violations)
-        group = dxl.GroupSyncWrite(self._port, self._ph, Reg.GOAL_POSITION.address, Reg.GOAL_POSITION.size)
+        group = self._dxl.GroupSyncWrite(self._port, self._ph, Reg.GOAL_POSITION.address, Reg.GOAL_POSITION.size)
         for servo_id, value in zip(self.ids, as_float.astype(np.int64).tolist(), strict=True):
             group.addParam(servo_id, _le(value, 4))
         with self._lock, self._io(None, "sync write of goal positions"):
             result = group.txPacket()
-        if result != dxl.COMM_SUCCESS:
+        if result != self._dxl.COMM_SUCCESS:
             raise DynamixelCommError(f"sync write of goal positions failed: {self._ph.getTxRxResult(result)}")
 
     @requires_open
@@ -485,7 +448,7 @@ class DynamixelBus(Device):
         while True:
             with self._io(servo_id, "ping after reboot"):
                 _, result, _ = self._ph.ping(self._port, servo_id)
-            if result == dxl.COMM_SUCCESS:
+            if result == self._dxl.COMM_SUCCESS:
                 return
             if time.monotonic() > deadline:
                 raise DynamixelCommError(

@@ -54,21 +54,22 @@ class BoardReportedError(DriverError):
 
 @dataclass(frozen=True, slots=True)
 class QtPyConfig:
-    """Serial settings (USB CDC ignores the baud rate, a UART bridge does not) and timeouts in seconds."""
+    """Serial settings (USB CDC ignores the baud rate, a UART bridge does not) and timeouts in seconds
+    (a rig's ``[tof_lamp.qtpy]``). Errors name the field; a rig prefixes its section."""
 
-    port: str
+    port: str = "/dev/ttyACM0"
     baudrate: int = 115200
     timeout_s: float = 0.5  # for a RANGE answer: three VL53L4CD at a 50 ms timing budget take ~0.15 s
-    ack_timeout_s: float = 0.25
-    hello_timeout_s: float = 2.0
-    max_line_bytes: int = 256
+    ack_timeout_s: float = 0.25  # for a LAMPS ON/OFF acknowledgement
+    hello_timeout_s: float = 2.0  # for the HELLO greeting when the port opens
+    max_line_bytes: int = 256  # a longer line is cut and counted as overlong
 
     def __post_init__(self) -> None:
-        for name in ("timeout_s", "ack_timeout_s", "hello_timeout_s"):
+        for name in ("baudrate", "timeout_s", "ack_timeout_s", "hello_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"tof_lamp.{name}: must be positive, got {getattr(self, name)}")
-        if self.baudrate <= 0 or self.max_line_bytes < 64:
-            raise ConfigError("tof_lamp.baudrate must be positive and max_line_bytes at least 64")
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        if self.max_line_bytes < 64:
+            raise ConfigError(f"max_line_bytes: must be at least 64, got {self.max_line_bytes}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,17 +114,13 @@ class QtPyToFLampBoard(Device):
 
     def __init__(
         self,
-        port: str,
+        config: QtPyConfig,
         *,
-        baudrate: int = 115200,
-        timeout_s: float = 0.5,
-        ack_timeout_s: float = 0.25,
-        hello_timeout_s: float = 2.0,
         clock: Callable[[], int] = time.time_ns,
         serial_factory: Callable[..., serial.Serial] = serial.Serial,
     ) -> None:
-        self.config = QtPyConfig(port, baudrate, timeout_s, ack_timeout_s, hello_timeout_s)
-        self._name = f"ToF/lamp board {port}"
+        self.config = config
+        self._name = f"ToF/lamp board {config.port}"
         self._clock = clock
         self._serial_factory = serial_factory
         self._lock = threading.RLock()

@@ -65,8 +65,11 @@ def _seabreeze() -> SeabreezeAPI:
 
 @dataclass(frozen=True, slots=True)
 class SeabreezeConfig:
-    serial_number: str | None = None  # None: the first Ocean Insight device found
-    integration_time_us: int = 10_000
+    """An Ocean Insight spectrometer's settings (a rig's ``[spectrometer.seabreeze]``). Errors name the
+    field; a rig prefixes its section."""
+
+    serial_number: str = ""  # empty: the first Ocean Insight device found
+    integration_time_us: int = 10_000  # until a capture request asks for another
     correct_dark_counts: bool = False  # electric dark from the masked pixels; off: dark references do it
     correct_nonlinearity: bool = False
     # Ocean devices free-run: the first spectrum after an integration-time change was integrated
@@ -75,30 +78,19 @@ class SeabreezeConfig:
 
     def __post_init__(self) -> None:
         if self.integration_time_us <= 0:
-            raise ConfigError(f"spectrometer.integration_time_us: must be positive, got {self.integration_time_us}")
+            raise ConfigError(f"integration_time_us: must be positive, got {self.integration_time_us}")
 
 
 class SeabreezeSpectrometer(Device):
     """An Ocean Insight spectrometer (USB2000+, Flame, ...) through seabreeze; a context manager."""
 
-    def __init__(
-        self,
-        serial_number: str | None = None,
-        *,
-        integration_time_us: int = 10_000,
-        correct_dark_counts: bool = False,
-        correct_nonlinearity: bool = False,
-        discard_after_change: bool = True,
-        api: SeabreezeAPI | None = None,
-    ) -> None:
-        self.config = SeabreezeConfig(
-            serial_number, integration_time_us, correct_dark_counts, correct_nonlinearity, discard_after_change
-        )
+    def __init__(self, config: SeabreezeConfig, *, api: SeabreezeAPI | None = None) -> None:
+        self.config = config
         self._api = api if api is not None else _seabreeze()
-        who = serial_number or "the first Ocean Insight spectrometer"
+        who = config.serial_number or "the first Ocean Insight spectrometer"
         self._name = f"spectrometer {who}"
         try:
-            self._dev = self._api.Spectrometer.from_serial_number(serial_number)
+            self._dev = self._api.Spectrometer.from_serial_number(config.serial_number or None)
         except self._api.SeaBreezeError as e:
             raise DriverError(
                 f"cannot open {who}: {e}; check the USB cable and the udev rules (seabreeze_os_setup)"
@@ -114,7 +106,7 @@ class SeabreezeSpectrometer(Device):
             self._max_count = float(self._dev.max_intensity)
             self._limits = tuple(int(v) for v in self._dev.integration_time_micros_limits)
             self._integration_time_us = 0
-            self._set(integration_time_us)
+            self._set(config.integration_time_us)
         except BaseException:
             self.close()
             raise

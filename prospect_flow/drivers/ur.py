@@ -62,13 +62,16 @@ class RTDEReceive(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class URConfig:
-    """Limits in SI units: tool speed m/s, tool acceleration m/s², stop deceleration m/s²."""
+    """The controller's address and motion limits (a rig's ``[arm.ur]``) in SI units: tool speed m/s,
+    tool acceleration and stop deceleration m/s², ``tcp_offset`` [x, y, z, rx, ry, rz] (m, rotation
+    vector) from the flange to the Stewart base (None: the controller's TCP). Errors name the field;
+    a rig prefixes its section. ``host`` is empty by default: a rig using the arm must set it."""
 
-    host: str
+    host: str = ""
     speed_m_s: float = 0.05
     acceleration_m_s2: float = 0.3
     stop_deceleration_m_s2: float = 1.2
-    tcp_offset: tuple[float, float, float, float, float, float] | None = None  # flange -> Stewart base
+    tcp_offset: tuple[float, float, float, float, float, float] | None = None
     position_tolerance_m: float = 1e-3  # arrival check
     rotation_tolerance_rad: float = 0.01
     poll_s: float = 0.008  # one RTDE cycle at 125 Hz
@@ -80,12 +83,12 @@ class URConfig:
         for name, hi in limits.items():
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 < v <= hi):
-                raise ConfigError(f"arm.{name}: expected 0 < value <= {hi}, got {v!r}")
+                raise ConfigError(f"{name}: expected 0 < value <= {hi}, got {v!r}")
         if self.tcp_offset is not None and (len(self.tcp_offset) != 6 or not all(map(math.isfinite, self.tcp_offset))):
-            raise ConfigError(f"arm.tcp_offset: expected 6 finite numbers [x, y, z, rx, ry, rz], got {self.tcp_offset}")
+            raise ConfigError(f"tcp_offset: expected 6 finite numbers [x, y, z, rx, ry, rz], got {self.tcp_offset}")
         for name in ("position_tolerance_m", "rotation_tolerance_rad", "poll_s", "move_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"arm.{name}: must be positive, got {getattr(self, name)}")
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
 
 
 def _ur_pose(translation: ArrayLike, rotation: ArrayLike) -> list[float]:
@@ -102,32 +105,10 @@ class URArm(Device):
     """A UR arm over RTDE; a context manager. ``control``/``receive`` replace the ur_rtde interfaces (tests)."""
 
     def __init__(
-        self,
-        host: str,
-        *,
-        speed_m_s: float = 0.05,
-        acceleration_m_s2: float = 0.3,
-        stop_deceleration_m_s2: float = 1.2,
-        tcp_offset: Sequence[float] | None = None,
-        position_tolerance_m: float = 1e-3,
-        rotation_tolerance_rad: float = 0.01,
-        poll_s: float = 0.008,
-        move_timeout_s: float = 60.0,
-        control: RTDEControl | None = None,
-        receive: RTDEReceive | None = None,
+        self, config: URConfig, *, control: RTDEControl | None = None, receive: RTDEReceive | None = None
     ) -> None:
-        tcp = None if tcp_offset is None else tuple(float(v) for v in tcp_offset)
-        self.config = URConfig(
-            host,
-            speed_m_s,
-            acceleration_m_s2,
-            stop_deceleration_m_s2,
-            tcp,  # type: ignore[arg-type]
-            position_tolerance_m,
-            rotation_tolerance_rad,
-            poll_s,
-            move_timeout_s,
-        )
+        self.config = config
+        host = config.host
         self._name = f"UR arm {host}"
         self._stop_requested = threading.Event()
         self._moving = threading.Lock()
@@ -145,8 +126,9 @@ class URArm(Device):
         self._control: RTDEControl = control
         self._receive: RTDEReceive = receive
         self._closed = False
+        tcp = config.tcp_offset
         if tcp is not None:
-            self._call("setTcp", lambda: self._control.setTcp(list(tcp)))
+            self._call("setTcp", lambda: self._control.setTcp([float(v) for v in tcp]))
 
     # --- Arm --------------------------------------------------------------------------------------------
 

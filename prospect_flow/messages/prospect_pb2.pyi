@@ -30,6 +30,11 @@ class SpectrumKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SPECTRUM_DARK: _ClassVar[SpectrumKind]
     SPECTRUM_WHITE: _ClassVar[SpectrumKind]
 
+class DropReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    DROP_NONE: _ClassVar[DropReason]
+    DROP_STEWART_UNREACHABLE: _ClassVar[DropReason]
+
 class ScanState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     SCAN_UNKNOWN: _ClassVar[ScanState]
@@ -41,7 +46,47 @@ class ScanState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SCAN_VIEWPOINT_SKIPPED: _ClassVar[ScanState]
     SCAN_FINISHED: _ClassVar[ScanState]
     SCAN_ABORTED: _ClassVar[ScanState]
-    SCAN_ERROR: _ClassVar[ScanState]
+    SCAN_WAITING: _ClassVar[ScanState]
+
+class ScanAction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SCAN_ACTION_UNSPECIFIED: _ClassVar[ScanAction]
+    SCAN_START: _ClassVar[ScanAction]
+    SCAN_ABORT: _ClassVar[ScanAction]
+
+class SkipReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    SKIP_NONE: _ClassVar[SkipReason]
+    SKIP_ARM_NOT_REACHED: _ClassVar[SkipReason]
+    SKIP_PLATFORM_REFUSED: _ClassVar[SkipReason]
+    SKIP_NO_VALID_TOF: _ClassVar[SkipReason]
+    SKIP_TOF_LAMPS_ON: _ClassVar[SkipReason]
+    SKIP_TIMEOUT: _ClassVar[SkipReason]
+    SKIP_NO_ANSWER: _ClassVar[SkipReason]
+    SKIP_DEVICE_LOST: _ClassVar[SkipReason]
+    SKIP_OPERATOR_ABORT: _ClassVar[SkipReason]
+    SKIP_DEVICE_FAULT: _ClassVar[SkipReason]
+
+class Correction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CORRECTION_NONE: _ClassVar[Correction]
+    CORRECTION_APPLIED: _ClassVar[Correction]
+    CORRECTION_NO_SURFACE: _ClassVar[Correction]
+    CORRECTION_REFUSED: _ClassVar[Correction]
+
+class ErrorCode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    ERROR_UNSPECIFIED: _ClassVar[ErrorCode]
+    ERROR_UNREACHABLE_POSE: _ClassVar[ErrorCode]
+    ERROR_NO_FK_SOLUTION: _ClassVar[ErrorCode]
+    ERROR_PLANNING_FAILED: _ClassVar[ErrorCode]
+    ERROR_REFERENCE_REFUSED: _ClassVar[ErrorCode]
+    ERROR_CALIBRATION_FAILED: _ClassVar[ErrorCode]
+    ERROR_NO_VALID_TOF: _ClassVar[ErrorCode]
+    ERROR_NO_SPECTRAL_CLOUD: _ClassVar[ErrorCode]
+    ERROR_DEVICE_FAULT: _ClassVar[ErrorCode]
+    ERROR_ESTOP: _ClassVar[ErrorCode]
+    ERROR_GOAL_REFUSED: _ClassVar[ErrorCode]
 TOF_VALID: ToFStatus
 TOF_SIGMA_FAIL: ToFStatus
 TOF_SIGNAL_FAIL: ToFStatus
@@ -56,6 +101,8 @@ TOF_NO_SENSOR: ToFStatus
 SPECTRUM_SAMPLE: SpectrumKind
 SPECTRUM_DARK: SpectrumKind
 SPECTRUM_WHITE: SpectrumKind
+DROP_NONE: DropReason
+DROP_STEWART_UNREACHABLE: DropReason
 SCAN_UNKNOWN: ScanState
 SCAN_STARTED: ScanState
 SCAN_REFERENCES: ScanState
@@ -65,7 +112,35 @@ SCAN_VIEWPOINT_DONE: ScanState
 SCAN_VIEWPOINT_SKIPPED: ScanState
 SCAN_FINISHED: ScanState
 SCAN_ABORTED: ScanState
-SCAN_ERROR: ScanState
+SCAN_WAITING: ScanState
+SCAN_ACTION_UNSPECIFIED: ScanAction
+SCAN_START: ScanAction
+SCAN_ABORT: ScanAction
+SKIP_NONE: SkipReason
+SKIP_ARM_NOT_REACHED: SkipReason
+SKIP_PLATFORM_REFUSED: SkipReason
+SKIP_NO_VALID_TOF: SkipReason
+SKIP_TOF_LAMPS_ON: SkipReason
+SKIP_TIMEOUT: SkipReason
+SKIP_NO_ANSWER: SkipReason
+SKIP_DEVICE_LOST: SkipReason
+SKIP_OPERATOR_ABORT: SkipReason
+SKIP_DEVICE_FAULT: SkipReason
+CORRECTION_NONE: Correction
+CORRECTION_APPLIED: Correction
+CORRECTION_NO_SURFACE: Correction
+CORRECTION_REFUSED: Correction
+ERROR_UNSPECIFIED: ErrorCode
+ERROR_UNREACHABLE_POSE: ErrorCode
+ERROR_NO_FK_SOLUTION: ErrorCode
+ERROR_PLANNING_FAILED: ErrorCode
+ERROR_REFERENCE_REFUSED: ErrorCode
+ERROR_CALIBRATION_FAILED: ErrorCode
+ERROR_NO_VALID_TOF: ErrorCode
+ERROR_NO_SPECTRAL_CLOUD: ErrorCode
+ERROR_DEVICE_FAULT: ErrorCode
+ERROR_ESTOP: ErrorCode
+ERROR_GOAL_REFUSED: ErrorCode
 
 class Header(_message.Message):
     __slots__ = ("stamp_ns", "scan_id", "viewpoint_index", "acquisition_id", "frame_id")
@@ -312,7 +387,7 @@ class CalibratedSpectrum(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., reflectance: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., dark_id: _Optional[str] = ..., white_id: _Optional[str] = ...) -> None: ...
 
 class Viewpoint(_message.Message):
-    __slots__ = ("header", "index", "surface_point", "normal", "probe_pose", "arm_pose", "stewart_pose", "feasible", "reason")
+    __slots__ = ("header", "index", "surface_point", "normal", "probe_pose", "arm_pose", "stewart_pose", "feasible", "detail", "drop")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     INDEX_FIELD_NUMBER: _ClassVar[int]
     SURFACE_POINT_FIELD_NUMBER: _ClassVar[int]
@@ -321,7 +396,8 @@ class Viewpoint(_message.Message):
     ARM_POSE_FIELD_NUMBER: _ClassVar[int]
     STEWART_POSE_FIELD_NUMBER: _ClassVar[int]
     FEASIBLE_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
+    DROP_FIELD_NUMBER: _ClassVar[int]
     header: Header
     index: int
     surface_point: _Point3_pb2.Point3
@@ -330,8 +406,9 @@ class Viewpoint(_message.Message):
     arm_pose: _Pose_pb2.Pose
     stewart_pose: _Pose_pb2.Pose
     feasible: bool
-    reason: str
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+    detail: str
+    drop: DropReason
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., detail: _Optional[str] = ..., drop: _Optional[_Union[DropReason, str]] = ...) -> None: ...
 
 class ViewpointPlan(_message.Message):
     __slots__ = ("header", "mode", "voxel_m", "scan_distance_m", "viewpoints", "coverage")
@@ -389,17 +466,61 @@ class SpectralCloud(_message.Message):
     acquisition_indices: NdArray
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., cloud_id: _Optional[str] = ..., points: _Optional[_Union[NdArray, _Mapping]] = ..., reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., observation_count: _Optional[_Union[NdArray, _Mapping]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., acquisition_ids: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_time_ns: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_reflectance: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_offsets: _Optional[_Union[NdArray, _Mapping]] = ..., acquisition_indices: _Optional[_Union[NdArray, _Mapping]] = ...) -> None: ...
 
-class ScanEvent(_message.Message):
-    __slots__ = ("header", "state", "reason", "source")
+class ScanCommand(_message.Message):
+    __slots__ = ("header", "action", "source", "detail")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    action: ScanAction
+    source: str
+    detail: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., action: _Optional[_Union[ScanAction, str]] = ..., source: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
+
+class SkipCount(_message.Message):
+    __slots__ = ("reason", "count")
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    reason: SkipReason
+    count: int
+    def __init__(self, reason: _Optional[_Union[SkipReason, str]] = ..., count: _Optional[int] = ...) -> None: ...
+
+class ScanProgress(_message.Message):
+    __slots__ = ("header", "state", "planned", "done", "skipped", "skip", "skips", "correction", "node", "detail")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     STATE_FIELD_NUMBER: _ClassVar[int]
-    REASON_FIELD_NUMBER: _ClassVar[int]
-    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    PLANNED_FIELD_NUMBER: _ClassVar[int]
+    DONE_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FIELD_NUMBER: _ClassVar[int]
+    SKIP_FIELD_NUMBER: _ClassVar[int]
+    SKIPS_FIELD_NUMBER: _ClassVar[int]
+    CORRECTION_FIELD_NUMBER: _ClassVar[int]
+    NODE_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
     header: Header
     state: ScanState
-    reason: str
-    source: str
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., state: _Optional[_Union[ScanState, str]] = ..., reason: _Optional[str] = ..., source: _Optional[str] = ...) -> None: ...
+    planned: int
+    done: int
+    skipped: int
+    skip: SkipReason
+    skips: _containers.RepeatedCompositeFieldContainer[SkipCount]
+    correction: Correction
+    node: str
+    detail: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., state: _Optional[_Union[ScanState, str]] = ..., planned: _Optional[int] = ..., done: _Optional[int] = ..., skipped: _Optional[int] = ..., skip: _Optional[_Union[SkipReason, str]] = ..., skips: _Optional[_Iterable[_Union[SkipCount, _Mapping]]] = ..., correction: _Optional[_Union[Correction, str]] = ..., node: _Optional[str] = ..., detail: _Optional[str] = ...) -> None: ...
+
+class NodeError(_message.Message):
+    __slots__ = ("header", "node", "code", "detail")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    NODE_FIELD_NUMBER: _ClassVar[int]
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    node: str
+    code: ErrorCode
+    detail: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., node: _Optional[str] = ..., code: _Optional[_Union[ErrorCode, str]] = ..., detail: _Optional[str] = ...) -> None: ...
 
 class NodeInfo(_message.Message):
     __slots__ = ("header", "name", "seed", "params", "inputs", "outputs", "host", "pid")

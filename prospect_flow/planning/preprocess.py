@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prospect_flow.config import config_from_mapping
 from prospect_flow.errors import ConfigError, PlanningError
+from prospect_flow.runtime.config import config_from_mapping
 
 __all__ = [
     "PreprocessConfig",

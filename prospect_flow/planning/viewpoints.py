@@ -21,17 +21,21 @@ import enum
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from prospect_flow.config import config_from_mapping
 from prospect_flow.errors import ConfigError, PlanningError
 from prospect_flow.planning.preprocess import (
     PreprocessConfig,
     PreprocessResult,
     preprocess,
 )
+from prospect_flow.runtime.config import config_from_mapping
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator, footprint_area
+
+if TYPE_CHECKING:
+    from prospect_flow.kinematics.stewart import StewartGeometry, StewartIK
 
 __all__ = [
     "DropReason",
@@ -76,7 +80,9 @@ class PlanConfig:
     epsilon_m: float = DEFAULT_EPSILON_M  # footprint cone length = scan distance + ε
     na: float = DEFAULT_NA
     mode: PlanMode = PlanMode.NORMAL
-    # platform origin in the Stewart base frame at the neutral pose (horns horizontal, z ≈ 87.28 mm)
+    # Platform origin in the Stewart base frame for every viewpoint: the published geometry's neutral
+    # pose (horns horizontal, z = 87.277 mm) rounded to 10 µm. Not derived from the geometry passed to
+    # plan_viewpoints, so plans stay as they are: a rig with other rods or anchors sets its own.
     stewart_home_m: tuple[float, float, float] = (0.0, 0.0, 0.08728)
 
     def __post_init__(self) -> None:
@@ -139,27 +145,21 @@ class ViewpointPlan:
         return int(self.indices.size)
 
 
-def stewart_reachable(translations: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-    """Reachability mask (V,) from the Stewart inverse kinematics (imported on use)."""
-    return np.asarray(_stewart_ik(translations, rotations).reachable, dtype=bool)
+def stewart_reachable(translations: np.ndarray, rotations: np.ndarray, geometry: StewartGeometry) -> np.ndarray:
+    """Reachability mask (V,) of ``geometry`` from the Stewart inverse kinematics (imported on use)."""
+    return np.asarray(_stewart_ik(translations, rotations, geometry).reachable, dtype=bool)
 
 
-def _stewart_ik(translations: np.ndarray, rotations: np.ndarray):
-    try:
-        from prospect_flow.kinematics.stewart import inverse_kinematics
-    except ImportError as e:
-        raise PlanningError(
-            "Stewart kinematics (prospect_flow.kinematics.stewart) is not available: "
-            "pass reachable=... to plan_viewpoints"
-        ) from e
-    return inverse_kinematics(translations, rotations)
+def _stewart_ik(translations: np.ndarray, rotations: np.ndarray, geometry: StewartGeometry) -> StewartIK:
+    from prospect_flow.kinematics.stewart import inverse_kinematics
+
+    return inverse_kinematics(translations, rotations, geometry)
 
 
-def _leg_reasons(result: object) -> dict[int, str]:
-    """Failing legs per viewpoint ("leg 2: …; leg 5: …") when the IK result lists them (`failures()`)."""
-    failures = getattr(result, "failures", None)
+def _leg_reasons(result: StewartIK) -> dict[int, str]:
+    """Failing legs per viewpoint ("leg 2: …; leg 5: …") from the IK result."""
     reasons: dict[int, list[str]] = {}
-    for failure in failures() if callable(failures) else ():
+    for failure in result.failures():
         text = failure.describe().removeprefix(f"pose {failure.pose} ")
         reasons.setdefault(int(failure.pose[0]), []).append(text)
     return {k: "; ".join(v) for k, v in reasons.items()}
@@ -168,15 +168,18 @@ def _leg_reasons(result: object) -> dict[int, str]:
 def plan_viewpoints(
     cloud: np.ndarray,
     *,
+    geometry: StewartGeometry,
     config: PlanConfig | None = None,
     camera_to_base: np.ndarray | None = None,
     reachable: ReachabilityFn | None = None,
 ) -> ViewpointPlan:
     """Algorithm 1 over a clean object cloud (N, 3) m in the camera frame.
 
+    `geometry` is the rig's Stewart platform (`StewartGeometry.prospect()` for the published one);
     `camera_to_base` (4, 4) maps camera-frame points to the arm base (default identity);
     `reachable(translations (V, 3), rotations (V, 3, 3)) -> (V,) bool` judges Stewart poses
-    (default: the Stewart inverse kinematics).
+    (default: the inverse kinematics of `geometry`). Every viewpoint's platform translation is
+    `config.stewart_home_m` (see PlanConfig).
     """
     import open3d as o3d
 
@@ -212,7 +215,7 @@ def plan_viewpoints(
     stewart_t = np.broadcast_to(np.asarray(cfg.stewart_home_m, dtype=np.float64), down.shape).copy()
 
     if reachable is None:
-        result = _stewart_ik(stewart_t, stewart_rot)
+        result = _stewart_ik(stewart_t, stewart_rot, geometry)
         ok, legs = np.asarray(result.reachable), _leg_reasons(result)
     else:
         ok, legs = np.asarray(reachable(stewart_t, stewart_rot)), {}
@@ -265,14 +268,18 @@ def plan_viewpoints(
 def plan_from_raw(
     raw: np.ndarray,
     *,
+    geometry: StewartGeometry,
     preprocess_config: PreprocessConfig | None = None,
     config: PlanConfig | None = None,
     camera_to_base: np.ndarray | None = None,
     reachable: ReachabilityFn | None = None,
 ) -> tuple[PreprocessResult, ViewpointPlan]:
-    """Preprocess a raw camera cloud, then plan viewpoints over the object that remains."""
+    """Preprocess a raw camera cloud, then plan viewpoints over the object that remains (`geometry`: see
+    plan_viewpoints)."""
     clean = preprocess(raw, config=preprocess_config)
-    plan = plan_viewpoints(clean.points, config=config, camera_to_base=camera_to_base, reachable=reachable)
+    plan = plan_viewpoints(
+        clean.points, geometry=geometry, config=config, camera_to_base=camera_to_base, reachable=reachable
+    )
     return clean, plan
 
 

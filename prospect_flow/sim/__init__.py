@@ -2,6 +2,14 @@
 
 Used by sim nodes, tests and benchmarks only; nothing in the library imports it.
 
+Modules (imports run one way, left to right)
+--------------------------------------------
+config, spectra, scenes, optics, models → world → devices → rig. ``world.World`` holds the shared
+state (scene, clock, servo/lamp/arm models, probe cover, poses, ray casts) behind a public API;
+``devices`` holds one view per driver protocol, using only that API; ``rig.SimRig`` builds a World
+from a SimRigConfig and the Stewart geometry (given by the caller: the scan document's) and puts the
+five devices on it.
+
 Frames (all right-handed, metres)
 ---------------------------------
 - **world** = the arm base frame: z up, the table top is the plane z = 0; scenes are centred on
@@ -24,8 +32,9 @@ Time: one ManualClock (``SimRig.clock``) shared by every device; each call advan
 takes on the hardware (integration time, arm move, ToF timing budget, bus transactions); servos move
 and lamps warm up as the clock advances (``SimRig.wait``).
 
-Randomness: scenes and every device draw from generators derived from ``SimRigConfig.seed``, one per
-device, so the same seed and the same calls give bit-identical samples.
+Randomness: scenes and every device draw from generators derived from ``SimRigConfig.seed`` (set from
+the scan's ``[scan].seed``, never from the ``[sim]`` table), one per device, so the same seed and the
+same calls give bit-identical samples.
 """
 
 from prospect_flow.sim.config import (
@@ -39,15 +48,15 @@ from prospect_flow.sim.config import (
 )
 from prospect_flow.sim.devices import (
     Footprint,
-    ProbeCover,
     SimArm,
     SimDepthCamera,
     SimServoBus,
     SimSpectrometer,
     SimToFLampBoard,
 )
-from prospect_flow.sim.rig import FLIP, SimRig, arm_frame_to_tool
+from prospect_flow.sim.rig import SimRig
 from prospect_flow.sim.scenes import SCENE_BUILDERS, PartKind, Scene, build_scene
+from prospect_flow.sim.world import FLIP, ProbeCover, World, arm_frame_to_tool
 
 __all__ = [
     "FLIP",
@@ -69,6 +78,7 @@ __all__ = [
     "SimToFLampBoard",
     "SpectrometerSimConfig",
     "ToFSimConfig",
+    "World",
     "arm_frame_to_tool",
     "build_scene",
 ]

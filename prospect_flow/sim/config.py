@@ -113,6 +113,7 @@ class CameraSimConfig:
     height: int = 576
     fx: float = 504.0
     fy: float = 504.0
+    scale: float = 1.0  # resolution relative to width × height (fx, fy scale alike); small recordings: 0.25
     eye_m: tuple[float, float, float] = (0.03, 0.0, 0.60)  # in the world (arm base) frame
     target_m: tuple[float, float, float] | None = None  # default: the scene centre, 3 cm up
     range_noise_m: float = 0.001
@@ -125,14 +126,24 @@ class CameraSimConfig:
     edge_jump_m: float = 0.02
     frame_ns: int = 33_333_333
 
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.scale) and self.scale > 0.0):
+            raise ConfigError(f"scale: must be a finite number > 0, got {self.scale!r}")
+        if round(self.width * self.scale) < 1 or round(self.height * self.scale) < 1:
+            raise ConfigError(f"scale: {self.scale} leaves no pixel of the {self.width} × {self.height} image")
+
 
 @dataclass(frozen=True, slots=True)
 class SimRigConfig:
-    """The whole simulated rig. Config section: "sim" (with sub-tables per device)."""
+    """The whole simulated rig. Config section: "sim" (with sub-tables per device).
+
+    ``seed`` seeds the scene and every device's noise; it is the scan's (``[scan].seed``), so the
+    ``[sim]`` table never holds it: from_mapping refuses it and to_mapping leaves it out.
+    """
 
     scene: str = "checker"
     n_points: int = 400_000
-    seed: int = 0
+    seed: int = 0  # set by whoever builds the world from the scan document, not by the [sim] table
     scene_center_m: tuple[float, float] = (0.30, 0.0)
     servo: ServoSimConfig = field(default_factory=ServoSimConfig)
     lamps: LampSimConfig = field(default_factory=LampSimConfig)
@@ -143,11 +154,17 @@ class SimRigConfig:
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "sim") -> SimRigConfig:
-        """From a config table; device sub-tables by field name; unknown keys raise ConfigError."""
-        from prospect_flow.config import config_from_mapping
+        """From a config table; device sub-tables by field name; unknown keys (``seed`` too) raise
+        ConfigError. The seed is left at 0: set it from the scan's with dataclasses.replace."""
+        from prospect_flow.runtime.config import config_from_mapping
 
         if not isinstance(mapping, Mapping):
             raise ConfigError(f"{section}: expected a table of options, got {type(mapping).__name__}")
+        if "seed" in mapping:
+            raise ConfigError(
+                f"{section}.seed: unknown option: the world's seed is [scan].seed (one seed per scan), "
+                f"remove it from [{section}]"
+            )
         values = {
             name: config_from_mapping(kind, mapping[name], section=f"{section}.{name}")
             for name, kind in _DEVICE_SECTIONS.items()
@@ -156,6 +173,12 @@ class SimRigConfig:
         flat = {k: v for k, v in mapping.items() if k not in _DEVICE_SECTIONS}
         base = config_from_mapping(_FlatRig, flat, section=section)
         return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(_FlatRig)}, **values)
+
+    def to_mapping(self) -> dict:
+        """The TOML-ready "sim" table (seed left out: it is the scan's); from_mapping reads it back."""
+        from prospect_flow.runtime.config import config_to_mapping
+
+        return config_to_mapping(self, exclude=("seed",))
 
 
 _DEVICE_SECTIONS = {
@@ -168,13 +191,13 @@ _DEVICE_SECTIONS = {
 }
 
 
-# the top-level (non-device) options of SimRigConfig, for config_from_mapping
+# the top-level (non-device) options of a "sim" table, for config_from_mapping (the seed is the scan's)
 _FlatRig = dataclasses.make_dataclass(
     "_FlatRig",
     [
         (f.name, f.type, field(default=f.default))
         for f in dataclasses.fields(SimRigConfig)
-        if f.name not in _DEVICE_SECTIONS
+        if f.name not in _DEVICE_SECTIONS and f.name != "seed"
     ],
     frozen=True,
     namespace={"__module__": __name__},

@@ -1,42 +1,35 @@
 """Device views of the simulated rig, one per protocol of prospect_flow.drivers.protocols.
 
-Each view reads and changes the shared world of its SimRig and advances the rig's one clock by the
-time the call takes on the hardware. Each draws noise from its own generator, so calls to one
-device never change another's samples.
+Each view reads and changes the shared World (prospect_flow.sim.world) through its public API and
+advances the world's one clock by the time the call takes on the hardware. Each draws noise from its
+own generator, so calls to one device never change another's samples.
 """
 
 from __future__ import annotations
 
-import enum
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from prospect_flow.drivers.protocols import ToFReading
-from prospect_flow.errors import DriverError, KinematicsError, UnreachablePoseError
+from prospect_flow.errors import DriverError, GoalRefusedError, KinematicsError, UnreachablePoseError
 from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix, matrix_to_rotvec, rotvec_to_matrix
 from prospect_flow.kinematics.stewart import N_LEGS, TICKS_PER_REV
 from prospect_flow.kinematics.tof import VL53L4CDStatus
+from prospect_flow.runtime.clock import NS_PER_S
 from prospect_flow.sim.config import (
     ArmSimConfig,
     CameraSimConfig,
-    LampSimConfig,
     ServoSimConfig,
     SpectrometerSimConfig,
     ToFSimConfig,
 )
 from prospect_flow.sim.optics import axis_frame, collection_weights, reference_tile
-from prospect_flow.sim.spectra import detector_efficiency, planck_relative, relative_940, wavelength_axis
-
-if TYPE_CHECKING:
-    from prospect_flow.sim.rig import SimRig
+from prospect_flow.sim.spectra import detector_efficiency, planck_relative, wavelength_axis
+from prospect_flow.sim.world import ProbeCover, World
 
 __all__ = [
     "Footprint",
-    "ProbeCover",
-    "LampModel",
-    "ServoModel",
     "SimArm",
     "SimDepthCamera",
     "SimServoBus",
@@ -44,16 +37,7 @@ __all__ = [
     "SimToFLampBoard",
 ]
 
-_NS = 1_000_000_000
 _RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_REV
-
-
-class ProbeCover(enum.Enum):
-    """What is in front of the fiber: the scene, the Spectralon white tile, or the dark cap."""
-
-    NONE = "none"
-    WHITE = "white"
-    DARK = "dark"
 
 
 class _Device:
@@ -61,8 +45,8 @@ class _Device:
 
     _name = "device"
 
-    def __init__(self, rig: SimRig) -> None:
-        self._rig = rig
+    def __init__(self, world: World) -> None:
+        self._world = world
         self._closed = False
 
     def _check_open(self) -> None:
@@ -82,66 +66,13 @@ class _Device:
 # --- servos -----------------------------------------------------------------------------------
 
 
-class ServoModel:
-    """True output angles of the six servos: rate-limited moves, dead-band and gear play.
-
-    On a new goal each servo moves at the rate limit from where it is toward the goal and stops
-    short of it, on the side it came from, somewhere inside its dead-band (uniform, drawn per move:
-    static friction decides where); the load then takes up the gear play: the output ends
-    `±backlash/2` from there, in the direction of the load torque on its horn.
-    A goal within the dead-band of the present angle does not move the servo. The encoder (present
-    position) reads the output shaft, so the error shows in the present ticks.
-    """
-
-    __slots__ = ("deadband", "backlash", "speed", "start", "final", "t0_ns", "faults", "version", "_rng")
-
-    def __init__(self, config: ServoSimConfig, params: np.random.Generator, rng: np.random.Generator) -> None:
-        self._rng = rng
-        spread = params.uniform(1.0 - config.spread, 1.0 + config.spread, size=(2, N_LEGS))
-        self.deadband = config.deadband_rad * spread[0]
-        self.backlash = config.backlash_rad * spread[1]
-        self.speed = float(config.max_speed_rad_s)
-        self.start = np.zeros(N_LEGS)
-        self.final = np.zeros(N_LEGS)
-        self.t0_ns = 0
-        self.faults = np.zeros(N_LEGS, dtype=np.int64)
-        self.version = 0
-
-    def angles(self, t_ns: int) -> np.ndarray:
-        """True output angles (6,) rad at time t_ns."""
-        delta = self.final - self.start
-        travelled = np.minimum(np.abs(delta), self.speed * max(t_ns - self.t0_ns, 0) / _NS)
-        return self.start + np.sign(delta) * travelled
-
-    @property
-    def settled_ns(self) -> int:
-        """When the last commanded move ends."""
-        longest = float(np.max(np.abs(self.final - self.start)))
-        return self.t0_ns + math.ceil(longest / self.speed * _NS)
-
-    def command(self, goal: np.ndarray, t_ns: int, load_sign: np.ndarray) -> None:
-        now = self.angles(t_ns)
-        delta = goal - now
-        move = (np.abs(delta) > self.deadband) & (self.faults == 0)
-        short = self.deadband * self._rng.uniform(size=N_LEGS)
-        target = goal - np.sign(delta) * short + np.sign(load_sign) * self.backlash / 2.0
-        self.start, self.final, self.t0_ns = now, np.where(move, target, now), int(t_ns)
-        self.version += 1
-
-    def freeze(self, servo: int, t_ns: int) -> None:
-        """Servo index `servo` (0-based) stops where it is; the others carry on (same path, same rate)."""
-        now = self.angles(t_ns)
-        self.start, self.final, self.t0_ns = now, np.where(np.arange(N_LEGS) == servo, now, self.final), int(t_ns)
-        self.version += 1
-
-
 class SimServoBus(_Device):
     """ServoBus over the rig's six servos (ids 1..6), goals refused outside the calibration's window."""
 
     _name = "servo bus"
 
-    def __init__(self, rig: SimRig, config: ServoSimConfig) -> None:
-        super().__init__(rig)
+    def __init__(self, world: World, config: ServoSimConfig) -> None:
+        super().__init__(world)
         self.ids: tuple[int, ...] = tuple(range(1, N_LEGS + 1))
         self._config = config
 
@@ -150,61 +81,32 @@ class SimServoBus(_Device):
         t = np.asarray(ticks)
         if t.shape != (N_LEGS,) or not np.all(np.isfinite(t.astype(float))) or np.any(t != np.round(t)):
             raise DriverError(f"goal ticks must be 6 integers, got {np.asarray(ticks).tolist()}")
-        cal = self._rig.geometry.servos
+        cal = self._world.geometry.servos
         bad = (t < cal.tick_min) | (t > cal.tick_max)
         if np.any(bad):
             parts = [
                 f"servo {i + 1}: {int(t[i])} outside {int(cal.tick_min[i])}..{int(cal.tick_max[i])}"
                 for i in np.flatnonzero(bad)
             ]
-            raise DriverError("goal ticks refused, nothing written: " + "; ".join(parts))
-        self._rig._command_servos(t.astype(np.int64))
-        self._rig.clock.advance_by(self._config.transaction_ns)
+            raise GoalRefusedError("goal ticks refused, nothing written: " + "; ".join(parts))
+        self._world.command_servos(t.astype(np.int64))
+        self._world.clock.advance_by(self._config.transaction_ns)
 
     def read_present_ticks(self) -> np.ndarray:
         self._check_open()
-        self._rig.clock.advance_by(self._config.transaction_ns)
-        cal = self._rig.geometry.servos
-        angles = self._rig._servo_model.angles(self._rig.clock.now_ns())
+        self._world.clock.advance_by(self._config.transaction_ns)
+        cal = self._world.geometry.servos
+        angles = self._world.servo_angles()
         ticks = np.rint(cal.zero_ticks + cal.direction * angles / _RAD_PER_TICK)
         return np.clip(ticks, 0, TICKS_PER_REV - 1).astype(np.int64)
 
     def read_hardware_errors(self) -> np.ndarray:
         self._check_open()
-        self._rig.clock.advance_by(self._config.transaction_ns)
-        return self._rig._servo_model.faults.copy()
+        self._world.clock.advance_by(self._config.transaction_ns)
+        return self._world.servo_faults()
 
 
 # --- lamps and ToF ----------------------------------------------------------------------------
-
-
-class LampModel:
-    """Filament temperature of the lamps: relaxes toward hot (on) or ambient (off) exponentially."""
-
-    __slots__ = ("config", "on", "switch_ns", "temperature_at_switch")
-
-    def __init__(self, config: LampSimConfig) -> None:
-        self.config = config
-        self.on = False
-        self.switch_ns = 0
-        self.temperature_at_switch = config.ambient_k
-
-    def temperature(self, t_ns: int) -> float:
-        c = self.config
-        target, tau = (c.filament_k, c.warmup_s) if self.on else (c.ambient_k, c.cooldown_s)
-        dt = max(t_ns - self.switch_ns, 0) / _NS
-        return target + (self.temperature_at_switch - target) * math.exp(-dt / tau)
-
-    def switch(self, on: bool, t_ns: int) -> None:
-        if bool(on) == self.on:
-            return
-        self.temperature_at_switch = self.temperature(t_ns)
-        self.on = bool(on)
-        self.switch_ns = int(t_ns)
-
-    def emission_940(self, t_ns: int) -> float:
-        """940 nm emission relative to the hot filament (what blinds the ToF sensors)."""
-        return relative_940(self.temperature(t_ns), self.config.filament_k)
 
 
 class SimToFLampBoard(_Device):
@@ -212,8 +114,8 @@ class SimToFLampBoard(_Device):
 
     _name = "ToF/lamp board"
 
-    def __init__(self, rig: SimRig, config: ToFSimConfig, rng: np.random.Generator) -> None:
-        super().__init__(rig)
+    def __init__(self, world: World, config: ToFSimConfig, rng: np.random.Generator) -> None:
+        super().__init__(world)
         self._config = config
         self._rng = rng
         self._sequence = 0
@@ -231,43 +133,43 @@ class SimToFLampBoard(_Device):
 
     @property
     def lamps_on(self) -> bool:
-        return self._rig._lamps.on
+        return self._world.lamps_on
 
     def set_lamps(self, on: bool) -> None:
         self._check_open()
-        self._rig._lamps.switch(bool(on), self._rig.clock.now_ns())
-        self._rig.clock.advance_by(self._rig.config.lamps.switch_ns)
+        self._world.switch_lamps(bool(on))
+        self._world.clock.advance_by(self._world.config.lamps.switch_ns)
 
     def read_ranges(self) -> ToFReading:
         self._check_open()
         cfg = self._config
-        layout = self._rig.layout
+        layout = self._world.layout
         distance = np.empty(3)
         status = np.empty(3, dtype=np.int64)
         # rotation taking +z onto the common sensor axis (platform frame)
         bundle = self._bundle @ axis_frame(layout.axis).T
         for k in range(3):
-            self._rig.clock.advance_by(cfg.timing_budget_ns)
-            now = self._rig.clock.now_ns()
-            plat = self._rig.platform_world(now)
+            self._world.clock.advance_by(cfg.timing_budget_ns)
+            now = self._world.clock.now_ns()
+            plat = self._world.platform_world(now)
             origin = plat.apply(layout.positions[k])
             dirs = bundle @ plat.rotation.T
-            t, albedo, cos_inc = self._rig._cast_probe_rays(origin, dirs, plat)
+            t, albedo, cos_inc = self._world.cast_probe_rays(origin, dirs, plat)
             distance[k], status[k] = self._range(t, albedo, cos_inc)
-            if self._rig._lamps.emission_940(now) > cfg.interference_threshold:
+            if self._world.lamp_emission_940(now) > cfg.interference_threshold:
                 distance[k], status[k] = self._corrupt(distance[k])
         self._sequence += 1
         return ToFReading(
             distance_m=distance,
             status=status,
             sequence=self._sequence,
-            lamps_on=self._rig._lamps.on,
-            stamp_ns=self._rig.clock.now_ns(),
+            lamps_on=self._world.lamps_on,
+            stamp_ns=self._world.clock.now_ns(),
         )
 
     def _range(self, t: np.ndarray, albedo: np.ndarray, cos_inc: np.ndarray) -> tuple[float, int]:
         cfg = self._config
-        lay = self._rig.layout
+        lay = self._world.layout
         hit = np.isfinite(t)
         noise = self._rng.normal(0.0, cfg.range_noise_m)
         if not np.any(hit):
@@ -302,7 +204,7 @@ class SimToFLampBoard(_Device):
 
     def close(self) -> None:
         if not self._closed:
-            self._rig._lamps.switch(False, self._rig.clock.now_ns())
+            self._world.switch_lamps(False)
         super().close()
 
 
@@ -335,15 +237,15 @@ class SimSpectrometer(_Device):
     _name = "spectrometer"
 
     def __init__(
-        self, rig: SimRig, config: SpectrometerSimConfig, rng: np.random.Generator, fixed: np.random.Generator
+        self, world: World, config: SpectrometerSimConfig, rng: np.random.Generator, fixed: np.random.Generator
     ) -> None:
-        super().__init__(rig)
+        super().__init__(world)
         self._config = config
         self._rng = rng
         self._wavelengths = wavelength_axis(config.bands, config.wavelength_coeffs)
         self._wavelengths.setflags(write=False)
         self._response = detector_efficiency(self._wavelengths)
-        # per-pixel dark current: a fixed pattern drawn once from the rig seed
+        # per-pixel dark current: a fixed pattern drawn once from the seed
         self._dark_rate = config.dark_rate_counts_s * np.clip(
             1.0 + config.dark_pattern * fixed.standard_normal(config.bands), 0.05, None
         )
@@ -354,7 +256,7 @@ class SimSpectrometer(_Device):
         self.last_footprint: Footprint | None = None
         self._gain = 1.0
         white = self._tile_geometry(config.reference_distance_m)
-        hot = planck_relative(self._wavelengths, rig.config.lamps.filament_k, rig.config.lamps.filament_k)
+        hot = planck_relative(self._wavelengths, world.config.lamps.filament_k, world.config.lamps.filament_k)
         # counts per unit collected power at the default integration time (calibration of the sim)
         self._gain = config.white_peak_fraction * config.max_count / float(np.max(white * hot * self._response))
 
@@ -394,31 +296,31 @@ class SimSpectrometer(_Device):
         t_int_ns = self._integration_us * 1000
         out = np.empty((int(n), self._wavelengths.size))
         for k in range(int(n)):
-            mid = self._rig.clock.now_ns() + t_int_ns // 2
+            mid = self._world.clock.now_ns() + t_int_ns // 2
             signal = self._signal_counts(mid)
             dark = self._dark_rate * (self._integration_us * 1e-6)
             electrons = self._rng.poisson((signal + dark) * c.electrons_per_count)
             counts = electrons / c.electrons_per_count + c.bias_counts
             counts += self._rng.normal(0.0, c.read_noise_counts, size=counts.shape)
             out[k] = np.clip(np.rint(counts), 0.0, c.max_count)
-            self._rig.clock.advance_by(t_int_ns + c.readout_us * 1000)
+            self._world.clock.advance_by(t_int_ns + c.readout_us * 1000)
         return out
 
     def _signal_counts(self, t_ns: int) -> np.ndarray:
         """Mean photo-signal (B,) counts, dark excluded, for an integration centred on t_ns."""
-        rig = self._rig
-        lamps = rig.config.lamps
-        temperature = rig._lamps.temperature(t_ns)
-        if rig.cover is ProbeCover.DARK or temperature <= lamps.ambient_k + 1.0:
-            self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, rig.cover.value)
+        world = self._world
+        lamps = world.config.lamps
+        temperature = world.lamp_temperature(t_ns)
+        if world.cover is ProbeCover.DARK or temperature <= lamps.ambient_k + 1.0:
+            self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, world.cover.value)
             return np.zeros(self._wavelengths.size)
         emission = planck_relative(self._wavelengths, temperature, lamps.filament_k)
-        if rig.cover is ProbeCover.WHITE:
-            geometry = self._tile_geometry(rig.cover_distance_m) * self._config.tile_reflectance
-            self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, rig.cover.value)
+        if world.cover is ProbeCover.WHITE:
+            geometry = self._tile_geometry(world.cover_distance_m) * self._config.tile_reflectance
+            self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, world.cover.value)
         else:
             coefficients, footprint = self._scene_footprint(t_ns)
-            geometry = coefficients @ rig.scene.endmembers
+            geometry = coefficients @ world.scene.endmembers
             self.last_footprint = footprint
         scale = self._gain * self._integration_us / self._config.integration_time_us
         return scale * emission * self._response * geometry
@@ -428,17 +330,16 @@ class SimSpectrometer(_Device):
         if distance_m not in self._tile_cache:
             pts, area = reference_tile(distance_m, self._config.na)
             normals = np.broadcast_to([0.0, 0.0, -1.0], pts.shape)
-            lamps, axes = self._rig._lamp_geometry_platform()
-            tip, axis = self._rig.layout.fiber_tip, self._rig.layout.axis
+            lamps, axes = self._world.lamp_geometry()
+            tip, axis = self._world.layout.fiber_tip, self._world.layout.axis
             w = collection_weights(
-                pts + tip, normals, area, tip, axis, lamps, axes, self._rig.config.lamps.beam_exponent
+                pts + tip, normals, area, tip, axis, lamps, axes, self._world.config.lamps.beam_exponent
             )
             self._tile_cache[distance_m] = float(w.sum())
         return self._tile_cache[distance_m]
 
     def _scene_footprint(self, t_ns: int) -> tuple[np.ndarray, Footprint]:
-        rig = self._rig
-        plat = rig.platform_world(t_ns)
+        plat = self._world.platform_world(t_ns)
         key = (plat.translation.tobytes(), plat.rotation.tobytes())
         if key != self._cache_key:
             self._cache = self._compute_footprint(plat)
@@ -446,11 +347,11 @@ class SimSpectrometer(_Device):
         return self._cache
 
     def _compute_footprint(self, plat: Pose) -> tuple[np.ndarray, Footprint]:
-        rig, c = self._rig, self._config
-        scene = rig.scene
-        tip = plat.apply(rig.layout.fiber_tip)
-        axis = plat.rotation @ rig.layout.axis
-        depth = rig._cone_depth(tip, axis, c.max_cone_depth_m)
+        world, c = self._world, self._config
+        scene = world.scene
+        tip = plat.apply(world.layout.fiber_tip)
+        axis = plat.rotation @ world.layout.axis
+        depth = world.cone_depth(tip, axis, c.max_cone_depth_m)
         idx = scene.associator.query(tip, axis, depth)
         pts = scene.points[idx]
         nrm = scene.normals[idx].astype(np.float64)
@@ -459,10 +360,10 @@ class SimSpectrometer(_Device):
         front = (np.einsum("ij,ij->i", nrm, v) < 0.0) & (s > 0.0)
         idx, pts, nrm, v, s = idx[front], pts[front], nrm[front], v[front], s[front]
         if idx.size:
-            t_hit, _, _ = scene.raycaster.cast(np.broadcast_to(tip, pts.shape), v / s[:, None])
+            t_hit, _, _ = world.cast_rays(np.broadcast_to(tip, pts.shape), v / s[:, None])
             seen = t_hit >= s - c.visibility_tolerance_m
             idx, pts, nrm = idx[seen], pts[seen], nrm[seen]
-        lamps, axes = rig._lamp_geometry_platform()
+        lamps, axes = world.lamp_geometry()
         w = collection_weights(
             pts,
             nrm,
@@ -471,7 +372,7 @@ class SimSpectrometer(_Device):
             axis,
             plat.apply(lamps),
             axes @ plat.rotation.T,
-            rig.config.lamps.beam_exponent,
+            world.config.lamps.beam_exponent,
         )
         return scene.endmember_weights(idx, w), Footprint(idx, w, tip, axis, ProbeCover.NONE.value)
 
@@ -484,8 +385,8 @@ class SimArm(_Device):
 
     _name = "arm"
 
-    def __init__(self, rig: SimRig, config: ArmSimConfig, rng: np.random.Generator) -> None:
-        super().__init__(rig)
+    def __init__(self, world: World, config: ArmSimConfig, rng: np.random.Generator) -> None:
+        super().__init__(world)
         self._config = config
         self._rng = rng
         self.stops = 0
@@ -499,25 +400,26 @@ class SimArm(_Device):
             raise DriverError(f"move_tool: {e}") from e
         if t.shape != (3,) or r.shape != (3, 3) or not np.all(np.isfinite(t)):
             raise DriverError(f"move_tool takes translation (3,) m and rotation (3, 3), got {t.shape}, {r.shape}")
-        rig, c = self._rig, self._config
-        result = rig._arm_model.inverse(t, r, q0=rig._arm_q)
+        world, c = self._world, self._config
+        q = world.arm_joints_rad
+        result = world.arm_model.inverse(t, r, q0=q)
         if not result.success:
             raise UnreachablePoseError(
                 f"arm pose unreachable (tool at {np.round(t, 4).tolist()} m): {result.reason}; nothing moved"
             )
-        current = rig._tool
+        current = world.tool_pose()
         distance = float(np.linalg.norm(t - current.translation))
         turn = float(np.linalg.norm(matrix_to_rotvec(r @ current.rotation.T)))
-        joints = float(np.max(np.abs(result.q - rig._arm_q)))
+        joints = float(np.max(np.abs(result.q - q)))
         seconds = max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi) + c.settle_s
         noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
         noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
-        rig.clock.advance_by(round(seconds * _NS))
-        rig._set_tool(Pose(t + noise_t, rotvec_to_matrix(noise_r) @ r), result.q)
+        world.clock.advance_by(round(seconds * NS_PER_S))
+        world.place_tool(Pose(t + noise_t, rotvec_to_matrix(noise_r) @ r), result.q)
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         self._check_open()
-        tool = self._rig._tool
+        tool = self._world.tool_pose()
         return tool.translation.copy(), tool.rotation.copy()
 
     def stop(self) -> None:
@@ -529,26 +431,30 @@ class SimArm(_Device):
 
 
 class SimDepthCamera(_Device):
-    """DepthCamera: a ray-cast point cloud in the camera frame (x right, y down, z forward)."""
+    """DepthCamera: a ray-cast point cloud in the camera frame (x right, y down, z forward).
+
+    The image is ``config.scale`` times the configured width × height (focal lengths scaled alike)."""
 
     _name = "depth camera"
 
-    def __init__(self, rig: SimRig, config: CameraSimConfig, rng: np.random.Generator) -> None:
-        super().__init__(rig)
+    def __init__(self, world: World, config: CameraSimConfig, rng: np.random.Generator) -> None:
+        super().__init__(world)
         self._config = config
         self._rng = rng
-        u, v = np.meshgrid(np.arange(config.width) + 0.5, np.arange(config.height) + 0.5)
-        d = np.stack([(u - config.width / 2) / config.fx, (v - config.height / 2) / config.fy, np.ones_like(u)], -1)
+        self.width, self.height = round(config.width * config.scale), round(config.height * config.scale)
+        self.fx, self.fy = config.fx * config.scale, config.fy * config.scale
+        u, v = np.meshgrid(np.arange(self.width) + 0.5, np.arange(self.height) + 0.5)
+        d = np.stack([(u - self.width / 2) / self.fx, (v - self.height / 2) / self.fy, np.ones_like(u)], -1)
         self._dirs = d / np.linalg.norm(d, axis=-1, keepdims=True)  # (H, W, 3) camera frame
 
     def capture(self) -> np.ndarray:
         self._check_open()
         c = self._config
-        pose = self._rig.camera_pose
+        pose = self._world.camera_pose
         world_dirs = self._dirs.reshape(-1, 3) @ pose.rotation.T
-        t, face, normal = self._rig.scene.raycaster.cast(pose.translation, world_dirs)
-        t = t.reshape(c.height, c.width)
-        cos = np.abs(np.einsum("ij,ij->i", normal, world_dirs)).reshape(c.height, c.width)
+        t, face, normal = self._world.cast_rays(pose.translation, world_dirs)
+        t = t.reshape(self.height, self.width)
+        cos = np.abs(np.einsum("ij,ij->i", normal, world_dirs)).reshape(self.height, self.width)
         z = t * self._dirs[..., 2]
         valid = np.isfinite(t) & (cos >= c.grazing_cos) & (t >= c.min_range_m) & (t <= c.max_range_m)
         valid &= self._rng.uniform(size=t.shape) >= c.dropout
@@ -564,5 +470,5 @@ class SimDepthCamera(_Device):
         sigma = c.range_noise_m + c.range_noise_per_m2 * np.where(np.isfinite(t), t, 0.0) ** 2
         t = t + sigma * self._rng.standard_normal(t.shape)
         points = (self._dirs * t[..., None])[valid]
-        self._rig.clock.advance_by(c.frame_ns)
+        self._world.clock.advance_by(c.frame_ns)
         return np.ascontiguousarray(points, dtype=np.float64)

@@ -21,7 +21,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.messages import from_ndarray, pb, repeated_array
 from prospect_flow.messages.geometry import cloud_points, from_pose
-from prospect_flow.recording.reader import RecordingReader
+from prospect_flow.runtime.recording.reader import RecordingReader
 
 PSEUDO_RGB_NM = (650.0, 580.0, 520.0)  # bands shown as red, green, blue
 UNOBSERVED_RGB = (128, 128, 128)
@@ -140,10 +140,16 @@ class _Logger:
         for name in ("received", "processed", "dropped", "decode_errors", "gaps"):
             self.log(f"/health/{msg.source}/{name}", self.rr.Scalars(float(getattr(msg, name))))
 
-    def scan_event(self, msg: pb.ScanEvent) -> None:
-        text = f"{pb.ScanState.Name(msg.state)} {msg.source}: {msg.reason}".strip()
-        level = "ERROR" if msg.state in (pb.SCAN_ERROR, pb.SCAN_ABORTED) else "INFO"
+    def scan_progress(self, msg: pb.ScanProgress) -> None:
+        state = pb.ScanState.Name(msg.state)
+        why = f" {pb.SkipReason.Name(msg.skip)}" if msg.skip else ""
+        text = f"{state}{why} ({msg.done} done, {msg.skipped} skipped of {msg.planned}) {msg.detail}".strip()
+        level = "WARN" if msg.state in (pb.SCAN_ABORTED, pb.SCAN_WAITING, pb.SCAN_VIEWPOINT_SKIPPED) else "INFO"
         self.log("/events", self.rr.TextLog(text, level=level))
+
+    def node_error(self, msg: pb.NodeError) -> None:
+        text = f"{msg.node}: {pb.ErrorCode.Name(msg.code)}: {msg.detail}"
+        self.log("/events", self.rr.TextLog(text, level="ERROR"))
 
 
 def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
@@ -160,8 +166,8 @@ def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
         (topics.SPECTRUM_CALIBRATED.key, log.calibrated),
         (topics.SPECTRUM_RAW.key, log.raw),
         (topics.HEALTH.key, log.health),
-        (topics.SCAN_EVENT.key, log.scan_event),
-        (topics.NODE_EVENT.key, log.scan_event),
+        (topics.SCAN_PROGRESS.key, log.scan_progress),
+        (topics.NODE_ERROR.key, log.node_error),
     ]
 
 

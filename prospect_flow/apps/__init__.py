@@ -1,0 +1,1 @@
+"""Applications: the `prospect` CLI, scan orchestration, the demo, the paper's experiments, check."""

@@ -1,0 +1,137 @@
+"""`prospect check FILE.mcap`: log invariants a scan must satisfy; each violation named."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.message import Message
+
+from prospect_flow import topics
+from prospect_flow.errors import KinematicsError, MessageError
+from prospect_flow.messages import from_ndarray, pb
+from prospect_flow.messages.geometry import from_pose
+from prospect_flow.runtime.recording.reader import RecordingReader
+
+NAN_ALLOWED = {("prospect.SpectralCloud", "reflectance")}  # NaN marks an unobserved point
+
+
+@dataclass(frozen=True, slots=True)
+class Violation:
+    rule: str
+    topic: str
+    index: int
+    stamp_ns: int
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.rule}: {self.topic}[{self.index}] at {self.stamp_ns} ns: {self.detail}"
+
+
+def _nan_fields(msg: Message, path: str = "") -> list[str]:
+    """Fields (dotted paths) holding NaN or inf: doubles, floats, and float NdArrays."""
+    bad = []
+    for f, value in msg.ListFields():
+        name = f"{path}{f.name}"
+        if f.message_type is not None:
+            items = value if f.is_repeated else [value]
+            for item in items:
+                if f.message_type.full_name == "prospect.NdArray":
+                    if (msg.DESCRIPTOR.full_name, f.name) in NAN_ALLOWED or not item.dtype.startswith("<f"):
+                        continue
+                    if not np.all(np.isfinite(from_ndarray(item))):
+                        bad.append(name)
+                elif not f.message_type.GetOptions().map_entry:
+                    bad.extend(_nan_fields(item, name + "."))
+        elif f.cpp_type in (f.CPPTYPE_DOUBLE, f.CPPTYPE_FLOAT):
+            values = value if f.is_repeated else [value]
+            if not all(math.isfinite(v) for v in values):
+                bad.append(name)
+    return bad
+
+
+def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
+    """All violations in file order, and how many messages each rule looked at."""
+    from prospect_flow.kinematics.stewart import inverse_kinematics
+    from prospect_flow.rig.document import document_from_recording
+
+    with RecordingReader(path) as reader:
+        geometry = document_from_recording(reader.metadata(), source=str(path)).rig.stewart  # the scan's own
+    violations: list[Violation] = []
+    looked: dict[str, int] = defaultdict(int)
+    index: dict[str, int] = defaultdict(int)
+    references: dict[str, pb.ReferenceSpectrum] = {}
+    lamps_on = False
+    seen: dict[int, set[str]] = defaultdict(set)
+    tof_by_acq: dict[int, list[pb.ToFRanges]] = defaultdict(list)
+    acquisitions: list[tuple[int, int, int]] = []
+
+    def flag(rule, topic, stamp, detail):
+        violations.append(Violation(rule, topic, index[topic] - 1, stamp, detail))
+
+    with RecordingReader(path) as reader:
+        for rec in reader.messages(["prospect/**"]):
+            env = rec.envelope
+            index[env.topic] += 1
+            try:
+                msg = env.decode()
+            except MessageError as e:
+                flag("decodable", env.topic, env.stamp_ns, str(e))
+                continue
+            looked["finite"] += 1
+            for name in _nan_fields(msg):
+                flag("finite", env.topic, env.stamp_ns, f"{name} holds NaN or inf")
+            topic = env.topic
+            if topic == topics.LAMP_STATE.key:
+                lamps_on = msg.on
+            elif topic == topics.TOF_RANGES.key:
+                looked["tof_lamps_off"] += 1
+                if msg.lamps_on or lamps_on:
+                    flag("tof_lamps_off", topic, env.stamp_ns, "ToF ranged while the lamps were on")
+                tof_by_acq[msg.header.acquisition_id].append(msg)
+                seen[msg.header.acquisition_id].add("tof")
+            elif topic == topics.SERVO_COMMAND.key:
+                looked["servo_reachable"] += 1
+                t, r = from_pose(msg.pose.pose)
+                result = inverse_kinematics(t, r, geometry)
+                try:
+                    ticks = geometry.servos.to_ticks(result.raise_if_unreachable())
+                except KinematicsError as e:
+                    flag("servo_reachable", topic, env.stamp_ns, str(e))
+                else:
+                    if list(ticks) != list(msg.goal_ticks):
+                        flag("servo_reachable", topic, env.stamp_ns,
+                             f"goal ticks {list(msg.goal_ticks)} are not the IK of the pose ({ticks.tolist()})")
+            elif topic == topics.SPECTRUM_REFERENCE.key:
+                references[msg.reference_id] = msg
+            elif topic == topics.SPECTRUM_CALIBRATED.key:
+                looked["calibration_references"] += 1
+                seen[msg.header.acquisition_id].add("calibrated")
+                for ref_id in (msg.dark_id, msg.white_id):
+                    ref = references.get(ref_id)
+                    if ref is None:
+                        flag("calibration_references", topic, env.stamp_ns, f"reference {ref_id!r} never recorded")
+                    elif ref.integration_time_us != msg.integration_time_us:
+                        flag("calibration_references", topic, env.stamp_ns,
+                             f"reference {ref_id!r} integrated {ref.integration_time_us} µs, "
+                             f"the sample {msg.integration_time_us} µs")
+            elif topic == topics.SPECTRUM_RAW.key and msg.kind == pb.SPECTRUM_SAMPLE:
+                seen[msg.header.acquisition_id].add("raw")
+            elif topic in (topics.STEWART_MEASURED.key, topics.ARM_STATE.key):
+                seen[msg.header.acquisition_id].add("pose")
+            elif topic == topics.ACQUISITION.key:
+                acquisitions.append((msg.header.acquisition_id, index[topic] - 1, env.stamp_ns))
+                used = list(msg.tof_distance_m)
+                for tof in tof_by_acq.get(msg.header.acquisition_id, []):
+                    if list(tof.distance_m) == used and tof.lamps_on:
+                        flag("tof_lamps_off", topic, env.stamp_ns, "acquisition uses a ToF sample taken with lamps on")
+    for acq, i, stamp in acquisitions:
+        looked["acquisition_complete"] += 1
+        missing = {"pose", "tof", "raw", "calibrated"} - seen[acq]
+        if missing:
+            violations.append(Violation("acquisition_complete", topics.ACQUISITION.key, i, stamp,
+                                        f"acquisition {acq} has no {', '.join(sorted(missing))} sample"))
+    return violations, dict(looked)

@@ -1,0 +1,399 @@
+"""`prospect`: record, info, recover, replay, node, demo. Errors are one line; --debug shows tracebacks."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from pathlib import Path
+
+from prospect_flow.errors import ConfigError, ProspectError
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh (default: peer on loopback, rendezvous port 7447 or $PROSPECT_ZENOH_PORT)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a Zenoh JSON5 config (auth, TLS, ACL)")
+
+
+def _zenoh_config(args):
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohConfig
+
+    return ZenohConfig(mode=args.mode, listen=tuple(args.listen), connect=tuple(args.connect),
+                       config_file=args.zenoh_config)
+
+
+def _key_values(items: list[str], *, nested: bool) -> dict:
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: expected {'NODE.KEY' if nested else 'KEY'}=VALUE")
+        if nested:
+            node, dot, param = key.partition(".")
+            if not dot:
+                raise ConfigError(f"--set {item!r}: expected NODE.KEY=VALUE")
+            out.setdefault(node, {})[param] = value
+        else:
+            out[key] = value
+    return out
+
+
+def _output_path(path: Path, what: str) -> Path:
+    """Refuse `..` in output paths: nothing is written outside the directory the user names."""
+    if any(part == ".." for part in path.parts):
+        raise ConfigError(f"{what} {path}: '..' is not allowed in output paths; name the directory directly")
+    return path
+
+
+_OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save", "dir": "DIR"}
+
+
+def cmd_record(args) -> int:
+    from prospect_flow.runtime.recording.recorder import RecordConfig
+    from prospect_flow.runtime.supervisor import run_recorder, stop_on_signals
+
+    if args.out.exists() and not args.force:
+        raise ConfigError(f"{args.out} exists; pass --force to overwrite it")
+    metadata = ()
+    if args.document is not None:  # the scan's resolved document, written first into the recording
+        from prospect_flow.rig.document import load_document
+
+        doc = load_document(args.document)
+        metadata = tuple((name, tuple(sorted(d.items()))) for name, d in doc.metadata().items())
+    config = RecordConfig(args.out, patterns=tuple(args.topics or ["prospect/**"]), excludes=tuple(args.exclude),
+                          fsync=args.fsync, metadata=metadata)
+    stop = stop_on_signals()
+
+    def ready() -> None:
+        print(f"recording {', '.join(config.patterns)} to {args.out} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+
+    health = run_recorder(config, zenoh=_zenoh_config(args), stop=stop, on_ready=ready)
+    print(f"wrote {health.processed} messages on {len(health.topic_counts)} topics to {args.out}; "
+          f"{health.dropped} dropped", file=sys.stderr)
+    return 0
+
+
+def cmd_info(args) -> int:
+    from prospect_flow.runtime.recording.tools import info
+
+    result = info(args.file)
+    if args.json:
+        print(json.dumps(result.as_dict(), indent=2))
+        return 0 if result.complete else 1
+    print(f"file:      {result.path} ({result.size_bytes} bytes)")
+    if not result.complete:
+        print(f"WARNING:   incomplete recording: {result.salvage}; run `prospect recover`")
+    print(f"duration:  {result.duration_s:.3f} s   messages: {result.message_count}   chunks: {result.chunk_count}")
+    width = max((len(t.topic) for t in result.topics), default=5)
+    for t in result.topics:
+        print(f"  {t.topic:<{width}}  {t.count:>8}  {t.rate_hz:>9.2f} Hz  {t.schema}")
+    return 0 if result.complete else 1
+
+
+def cmd_recover(args) -> int:
+    from prospect_flow.runtime.recording.tools import recover
+
+    report = recover(args.input, args.output)
+    print(f"recovered {args.output}: {report.summary_line()}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from prospect_flow.runtime.replay import play, verify
+
+    if args.nodes:
+        if args.out is None:
+            raise ConfigError("replay --nodes needs --out OUT.mcap")
+        from prospect_flow.apps.graph import reprocess_recording
+
+        names = [n for n in args.nodes.split(",") if n]
+        overrides = _key_values(args.set, nested=True)
+        unknown = sorted(set(overrides) - set(names))
+        if unknown:
+            raise ConfigError(f"--set names node(s) not being replayed: {', '.join(unknown)}")
+        result = reprocess_recording(args.input, args.out, names, overrides=overrides, seed=args.seed).result
+        derived = ", ".join(f"{t} {n}" for t, n in sorted(result.derived.items())) or "nothing"
+        print(f"reprocessed {','.join(names)}: fed {result.fed} inputs, derived {derived} -> {args.out}")
+        if args.verify:
+            divergence, compared = verify(args.input, args.out, result.derived_patterns())
+            if divergence is not None:
+                print(f"prospect: verify: first divergent message: {divergence}", file=sys.stderr)
+                return 3
+            print(f"verify: {sum(compared.values())} derived messages identical to the recording")
+        return 0
+    if args.verify or args.out or args.set:
+        raise ConfigError("--out, --verify and --set go with --nodes")
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus
+    from prospect_flow.runtime.supervisor import stop_on_signals
+
+    stop = stop_on_signals()
+    with ZenohBus(_zenoh_config(args)) as bus:
+        result = play(args.input, bus, rate=args.rate, max_speed=args.max_speed, patterns=args.topics or None,
+                      loop=args.loop, start_s=args.start, stop=stop)
+        bus.barrier()  # every recorder has written what we sent
+    print(f"published {result.published} messages on {len(result.counts)} topics")
+    return 0
+
+
+def cmd_node(args) -> int:
+    from prospect_flow.apps.graph import node_specs
+    from prospect_flow.rig.document import default_document, load_document
+    from prospect_flow.runtime.supervisor import run_node, stop_on_signals
+
+    doc = load_document(args.config) if args.config is not None else default_document()
+    if args.name not in doc.names():
+        doc = doc.with_nodes((*doc.names(), args.name))
+    doc = doc.with_overrides({args.name: _key_values(args.set, nested=False)}).resolved()
+    spec, = node_specs(doc, [args.name], seed=args.seed)
+    stop = stop_on_signals()
+    run_node(spec, zenoh=_zenoh_config(args), stop=stop)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from prospect_flow.apps.demo import run_demo
+
+    res = run_demo(args.out, seed=args.seed, samples=args.samples, in_process=args.in_process,
+                   log=lambda s: print(s, file=sys.stderr))
+    print(f"recorded {res.recording}:")
+    for topic, n in res.counts.items():
+        print(f"  {topic:<36} {n:>6}")
+    print(f"replayed the calibrator into {res.replayed}: {res.verified} derived messages identical to the live run")
+    print(f"two replays byte-identical: {'yes' if res.deterministic else 'NO'}")
+    return 0 if res.deterministic else 3
+
+
+def cmd_experiment(args) -> int:
+    from prospect_flow.apps import experiments
+    from prospect_flow.rig.document import load_document
+
+    document = load_document(args.config) if args.config is not None else None
+    return experiments.run(args.name, out=args.out, seed=args.seed, quick=args.quick, document=document)
+
+
+def cmd_router(args) -> int:
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus, ZenohConfig
+    from prospect_flow.runtime.supervisor import stop_on_signals
+
+    config = ZenohConfig(mode="router", listen=tuple(args.listen), config_file=args.zenoh_config)
+    stop = stop_on_signals()
+    with ZenohBus(config):
+        print(f"zenoh router up ({', '.join(args.listen) or 'endpoints from ' + str(args.zenoh_config)})",
+              file=sys.stderr, flush=True)
+        stop.wait()
+    return 0
+
+
+def cmd_security_config(args) -> int:
+    from prospect_flow.apps.security import write_security_config
+
+    paths = write_security_config(args.dir, listen=args.listen)
+    print(f"wrote {paths['router']}, {paths['credentials']} and {len(paths) - 2} role configs in {args.dir}")
+    return 0
+
+
+def cmd_check(args) -> int:
+    from prospect_flow.apps.check import check
+
+    violations, looked = check(args.file)
+    for v in violations:
+        print(f"prospect: check: {v}", file=sys.stderr)
+    rules = ", ".join(f"{rule} {n}" for rule, n in sorted(looked.items()))
+    print(f"{'FAILED' if violations else 'ok'}: {len(violations)} violation(s); checked {rules}")
+    return 1 if violations else 0
+
+
+def cmd_view(args) -> int:
+    from prospect_flow.viz.rerun_view import build_view
+
+    stats = build_view(args.file, args.save, spawn=args.save is None)
+    where = args.save if args.save is not None else "the Rerun viewer"
+    print(f"logged {sum(stats.logged.values())} entries on {len(stats.logged)} entities to {where}")
+    return 0
+
+
+class _Progress:
+    """A rich progress bar over viewpoints, fed by scan events."""
+
+    def __init__(self) -> None:
+        from rich.progress import Progress
+
+        self.bar = Progress(transient=False)
+        self.task = None
+
+    def start(self, total: int) -> None:
+        self.bar.start()
+        self.task = self.bar.add_task("viewpoints", total=total)
+
+    def advance(self) -> None:
+        if self.task is not None:
+            self.bar.advance(self.task)
+
+    def stop(self) -> None:
+        self.bar.stop()
+
+
+def cmd_scan(args) -> int:
+    from prospect_flow.apps.scan import run_scan, scan_document
+    from prospect_flow.rig.document import load_document
+
+    document = load_document(args.config) if args.config is not None else None
+    if args.print_config:
+        doc = scan_document(document, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed,
+                            camera_scale=args.camera_scale)
+        sys.stdout.write(doc.to_toml())
+        return 0
+    progress = _Progress()
+    try:
+        import shlex
+
+        prefixes = {}
+        for item in args.launch_prefix:
+            node, sep, command = item.partition("=")
+            if not sep or not node or not command:
+                raise ConfigError(f"--launch-prefix {item!r}: expected NODE=COMMAND, e.g. sim='ssh robot-pc'")
+            prefixes[node] = shlex.split(command)
+        res = run_scan(args.out, document=document, scene=args.scene, mode=args.mode, voxel_m=args.voxel,
+                       seed=args.seed, in_process=args.in_process, camera_scale=args.camera_scale,
+                       connect=args.connect, prefixes=prefixes, zenoh_config=args.zenoh_config,
+                       log=lambda s: print(s, file=sys.stderr), progress=progress)
+    finally:
+        progress.stop()
+    print(f"scan {'finished' if res.finished else 'ABORTED'}: {res.planned} viewpoints planned, {res.done} done, "
+          f"{res.skipped} skipped")
+    for reason, n in sorted(res.reasons.items()):
+        print(f"  {n:>4} x {reason}")
+    print(f"coverage: planned {res.coverage_planned:.3f}, observed {res.observed_fraction:.3f} of the object cloud")
+    print(f"time: {res.sim_duration_s:.1f} s simulated in {res.wall_s:.1f} s wall")
+    print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
+    if res.crashed:
+        print(f"processes that died during the scan: {', '.join(res.crashed)}")
+    return 0 if res.finished else 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="prospect", description="PROSPECT robot spectroscopy dataflow")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("record", help="record bus topics to MCAP")
+    r.add_argument("out", type=Path, metavar="OUT.mcap")
+    r.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
+    r.add_argument("--exclude", nargs="+", default=[], metavar="PATTERN")
+    r.add_argument("--fsync", action="store_true", help="fsync every chunk (survives power loss, slower)")
+    r.add_argument("--force", action="store_true", help="overwrite OUT")
+    r.add_argument("--document", type=Path, metavar="SCAN.toml", help="store this scan document in the recording")
+    _zenoh_args(r)
+    r.set_defaults(func=cmd_record)
+
+    i = sub.add_parser("info", help="what a recording holds")
+    i.add_argument("file", type=Path)
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_info)
+
+    rc = sub.add_parser("recover", help="salvage a truncated or corrupt recording")
+    rc.add_argument("input", type=Path)
+    rc.add_argument("output", type=Path)
+    rc.set_defaults(func=cmd_recover)
+
+    rp = sub.add_parser("replay", help="re-publish a recording, or reprocess it through nodes")
+    rp.add_argument("input", type=Path)
+    speed = rp.add_mutually_exclusive_group()
+    speed.add_argument("--rate", type=float, default=1.0)
+    speed.add_argument("--max-speed", action="store_true")
+    rp.add_argument("--topics", nargs="+", metavar="PATTERN")
+    rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
+    rp.add_argument("--nodes", metavar="NAME[,NAME]", help="reprocess: feed these nodes' recorded inputs")
+    rp.add_argument("--out", type=Path, metavar="OUT.mcap")
+    rp.add_argument("--verify", action="store_true", help="compare derived topics with the recording")
+    rp.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE")
+    rp.add_argument("--seed", type=int, help="override the recorded seeds")
+    _zenoh_args(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    n = sub.add_parser("node", help="run one node over Zenoh")
+    n.add_argument("name")
+    n.add_argument("--config", type=Path, metavar="SCAN.toml",
+                   help="the scan document (default: the built-in simulated boulder)")
+    n.add_argument("--seed", type=int, help="override the document's [scan].seed")
+    n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one of its parameters")
+    _zenoh_args(n)
+    n.set_defaults(func=cmd_node)
+
+    s = sub.add_parser("scan", help="run one scan (simulated rig by default) and record it")
+    s.add_argument("--config", "--rig", type=Path, metavar="SCAN.toml", dest="config",
+                   help="the scan document (a rig file alone is one: the default nodes run on that rig)")
+    s.add_argument("--print-config", action="store_true", help="print the resolved scan document and exit")
+    s.add_argument("--scene", choices=("boulder", "checker", "slab"), help="sim.scene (default boulder)")
+    s.add_argument("--mode", choices=("normal", "three-axis", "no-rotation"), help="nodes.planner.mode")
+    s.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m (paper: 5 cm sparse)")
+    s.add_argument("--seed", type=int, help="scan.seed")
+    s.add_argument("--out", type=Path, default=Path("out/scan"))
+    s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
+    s.add_argument("--camera-scale", type=float, help="sim.camera.scale: depth camera resolution factor")
+    s.add_argument("--connect", metavar="ENDPOINT", help="run every process as a client of this Zenoh router")
+    s.add_argument("--launch-prefix", action="append", default=[], metavar="NODE=COMMAND",
+                   help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
+    s.add_argument("--zenoh-config", type=Path, metavar="FILE", help="with --connect: a Zenoh config for every process")
+    s.set_defaults(func=cmd_scan)
+
+    e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")
+    e.add_argument("name", choices=("ablation", "alignment", "kinematics"))
+    e.add_argument("--out", type=Path, default=Path("out/experiment"))
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--config", type=Path, metavar="SCAN.toml", help="the rig to run on (default: the built-in one)")
+    e.add_argument("--quick", action="store_true", help="fewer viewpoints/poses (for tests)")
+    e.set_defaults(func=cmd_experiment)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (several machines; auth + access control)")
+    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    ro.add_argument("--zenoh-config", type=Path, metavar="FILE")
+    ro.set_defaults(func=cmd_router)
+
+    sc = sub.add_parser("security-config", help="write router, credentials and per-role Zenoh configs")
+    sc.add_argument("dir", type=Path)
+    sc.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
+    sc.set_defaults(func=cmd_security_config)
+
+    c = sub.add_parser("check", help="verify a scan log's invariants")
+    c.add_argument("file", type=Path, metavar="FILE.mcap")
+    c.set_defaults(func=cmd_check)
+
+    v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
+    v.add_argument("file", type=Path, metavar="FILE.mcap")
+    v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write an .rrd instead of spawning a viewer")
+    v.set_defaults(func=cmd_view)
+
+    d = sub.add_parser("demo", help="record -> replay -> verify with the demo spectrometer and calibrator")
+    d.add_argument("--out", type=Path, default=Path("out/demo"))
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--samples", type=int, default=40)
+    d.add_argument("--in-process", action="store_true", help="one process, in-process bus")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        for attr, what in _OUTPUTS.items():
+            if isinstance(getattr(args, attr, None), Path):
+                _output_path(getattr(args, attr), what)
+        return args.func(args)
+    except ProspectError as e:
+        if args.debug:
+            traceback.print_exc()
+        print(f"prospect: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

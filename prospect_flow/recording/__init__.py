@@ -1,8 +1,0 @@
-"""MCAP recording: writer, live recorder, reader, salvage/recover and info."""
-
-from prospect_flow.recording.reader import Recorded, RecordingReader
-from prospect_flow.recording.recorder import RecordConfig, Recorder
-from prospect_flow.recording.tools import RecordingInfo, info, recover
-from prospect_flow.recording.writer import McapWriter
-
-__all__ = ["McapWriter", "RecordConfig", "Recorded", "Recorder", "RecordingInfo", "RecordingReader", "info", "recover"]

@@ -1,0 +1,314 @@
+"""The rig config: which backend drives each device, and its settings (config/rig.example.toml).
+
+One TOML file describes a rig. ``[servo]``, ``[tof_lamp]``, ``[spectrometer]`` and ``[arm]`` each pick
+a backend (``sim`` by default, so an empty file is the simulated rig); a section embeds the config
+dataclass of each hardware driver as a sub-table, defined, defaulted and checked by that driver alone:
+
+    [servo]                      ServoSection: backend
+    [servo.dynamixel]            DynamixelConfig (drivers/dynamixel.py)
+    [servo.settle]               SettleConfig: how the servo node waits out a move on hardware
+    [tof_lamp]                   ToFLampSection: backend, lamp_warmup_s
+    [tof_lamp.qtpy]              QtPyConfig (drivers/qtpy.py)
+    [spectrometer]               SpectrometerSection: backend
+    [spectrometer.seabreeze]     SeabreezeConfig (drivers/spectrometers.py)
+    [arm]                        ArmSection: backend
+    [arm.ur]                     URConfig (drivers/ur.py)
+
+``[stewart]`` is the platform geometry and servo calibration: its ``[stewart.servos]`` tick window is
+the one IK checks against and the one the servo driver is given (it is no ``[servo.dynamixel]`` key).
+``[sim]`` configures the simulated world behind every ``sim`` backend.
+
+    rig = load_rig("rig.toml")
+    with open_backend(rig, "servo", seed=0) as backend:
+        backend.device.write_goal_ticks(ticks)
+
+Unknown keys, wrong types and bad values raise ConfigError naming the key path as written
+(``servo.dynamixel.baudrate: ...``): a driver config names its field, the loader prefixes the section
+path. Every setting is checked at load time, before any port is opened. Vendor SDKs are imported
+only when a backend is opened, inside its driver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Generic, Self, TypeVar
+
+from prospect_flow.drivers.dynamixel import DynamixelBus, DynamixelConfig
+from prospect_flow.drivers.qtpy import QtPyConfig, QtPyToFLampBoard
+from prospect_flow.drivers.spectrometers import IbsenPebble, SeabreezeConfig, SeabreezeSpectrometer
+from prospect_flow.drivers.ur import URArm, URConfig
+from prospect_flow.errors import ConfigError
+from prospect_flow.kinematics.stewart import N_LEGS, StewartGeometry
+from prospect_flow.sim.config import SimRigConfig
+
+if TYPE_CHECKING:
+    from prospect_flow.sim import SimRig
+
+__all__ = [
+    "DEVICES",
+    "ArmBackend",
+    "ArmSection",
+    "Backend",
+    "RigConfig",
+    "ServoBackend",
+    "ServoSection",
+    "SettleConfig",
+    "SpectrometerBackend",
+    "SpectrometerSection",
+    "ToFLampBackend",
+    "ToFLampSection",
+    "load_rig",
+    "open_backend",
+    "section_keys",
+]
+
+T = TypeVar("T")
+
+
+class ServoBackend(enum.Enum):
+    SIM = "sim"
+    DYNAMIXEL = "dynamixel"
+
+
+class ToFLampBackend(enum.Enum):
+    SIM = "sim"
+    QTPY = "qtpy"
+
+
+class SpectrometerBackend(enum.Enum):
+    SIM = "sim"
+    SEABREEZE = "seabreeze"
+    IBSEN_PEBBLE = "ibsen_pebble"
+
+
+class ArmBackend(enum.Enum):
+    SIM = "sim"
+    UR = "ur"
+
+
+@dataclass(frozen=True, slots=True)
+class SettleConfig:
+    """How the servo node waits out a move on hardware (the ServoBus protocol has no "moving" read): it
+    polls Present Position until every servo is within ``tolerance_ticks`` of its goal, or none moved
+    more than that for ``still_s``; an error after ``timeout_s``. Times in seconds."""
+
+    timeout_s: float = 3.0
+    poll_s: float = 0.01
+    still_s: float = 0.1  # unchanged this long = stopped (short of the goal: dead-band, backlash, load)
+    tolerance_ticks: int = 3  # XL330: 4096 ticks/rev, 3 ticks ≈ 0.26°
+
+    def __post_init__(self) -> None:
+        for name in ("timeout_s", "still_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)!r}")
+        for name in ("poll_s", "tolerance_ticks"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must not be negative, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class ServoSection:
+    """The six platform servos: XL330-M288-T on a U2D2 (``dynamixel``), or simulated. The goal tick
+    window is ``[stewart.servos]``."""
+
+    backend: ServoBackend = ServoBackend.SIM
+    dynamixel: DynamixelConfig = field(default_factory=DynamixelConfig)
+    settle: SettleConfig = field(default_factory=SettleConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.dynamixel.ids) != N_LEGS:
+            raise ConfigError(
+                f"dynamixel.ids: the Stewart platform has {N_LEGS} servos, got {list(self.dynamixel.ids)}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class ToFLampSection:
+    """The QtPy ToF + lamp board on USB serial (firmware/qtpy_tof_lamp), or simulated."""
+
+    backend: ToFLampBackend = ToFLampBackend.SIM
+    qtpy: QtPyConfig = field(default_factory=QtPyConfig)
+    lamp_warmup_s: float = 1.0  # "lamps on" is acknowledged this long after switching (halogen filament)
+
+    def __post_init__(self) -> None:
+        if not self.lamp_warmup_s >= 0:
+            raise ConfigError(f"lamp_warmup_s: must not be negative, got {self.lamp_warmup_s!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class SpectrometerSection:
+    """An Ocean Insight spectrometer through seabreeze, the Ibsen Pebble (not supported yet), or simulated."""
+
+    backend: SpectrometerBackend = SpectrometerBackend.SIM
+    seabreeze: SeabreezeConfig = field(default_factory=SeabreezeConfig)
+
+
+@dataclass(frozen=True, slots=True)
+class ArmSection:
+    """A UR arm over RTDE (``ur``: its ``host`` is then required), or simulated."""
+
+    backend: ArmBackend = ArmBackend.SIM
+    ur: URConfig = field(default_factory=URConfig)
+
+    def __post_init__(self) -> None:
+        if self.backend is ArmBackend.UR and not self.ur.host:
+            raise ConfigError("ur.host: required with backend 'ur' (the controller's address, e.g. 192.168.1.10)")
+
+
+DeviceSection = ServoSection | ToFLampSection | SpectrometerSection | ArmSection
+
+# rig config section == device node name -> its section type
+DEVICES: Mapping[str, type] = {
+    "servo": ServoSection,
+    "tof_lamp": ToFLampSection,
+    "spectrometer": SpectrometerSection,
+    "arm": ArmSection,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class RigConfig:
+    """A whole rig. ``path`` is the file it came from ("" for the defaults: everything simulated)."""
+
+    servo: ServoSection = field(default_factory=ServoSection)
+    tof_lamp: ToFLampSection = field(default_factory=ToFLampSection)
+    spectrometer: SpectrometerSection = field(default_factory=SpectrometerSection)
+    arm: ArmSection = field(default_factory=ArmSection)
+    stewart: StewartGeometry = field(default_factory=StewartGeometry.prospect)
+    sim: SimRigConfig = field(default_factory=SimRigConfig)
+    path: str = ""
+
+    @classmethod
+    def from_mapping(cls, doc: Mapping[str, object], *, path: str = "") -> RigConfig:
+        """From a parsed rig TOML; unknown sections and keys, wrong types and bad values raise ConfigError."""
+        from prospect_flow.runtime.config import config_from_mapping
+
+        if not isinstance(doc, Mapping):
+            raise ConfigError(f"rig config: expected a table, got {type(doc).__name__}")
+        known = (*DEVICES, "stewart", "sim")
+        unknown = sorted(set(doc) - set(known))
+        if unknown:
+            raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(known)})")
+        values: dict[str, object] = {
+            name: config_from_mapping(kind, doc[name], section=name) for name, kind in DEVICES.items() if name in doc
+        }
+        if "stewart" in doc:
+            values["stewart"] = StewartGeometry.from_mapping(doc)
+        if "sim" in doc:
+            values["sim"] = SimRigConfig.from_mapping(doc["sim"], section="sim")  # type: ignore[arg-type]
+        return cls(**values, path=path)  # type: ignore[arg-type]
+
+    def to_mapping(self) -> dict:
+        """Every section with every key (the resolved rig), as `from_mapping` reads it back."""
+        from prospect_flow.runtime.config import config_to_mapping
+
+        out = {name: config_to_mapping(getattr(self, name)) for name in DEVICES}
+        out["stewart"] = self.stewart.to_mapping()
+        out["sim"] = self.sim.to_mapping()
+        return out
+
+    def section(self, device: str) -> DeviceSection:
+        if device not in DEVICES:
+            raise ConfigError(f"no device {device!r} in the rig config (devices: {', '.join(DEVICES)})")
+        return getattr(self, device)
+
+
+def load_rig(path: str | Path) -> RigConfig:
+    """Read and check a rig TOML file; errors name the file and the key path."""
+    from prospect_flow.runtime.config import read_toml
+
+    path = Path(path)
+    doc = read_toml(path)
+    try:
+        return RigConfig.from_mapping(doc, path=str(path))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from e
+
+
+# --- backends ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Backend(Generic[T]):
+    """An opened device backend, a context manager: ``device`` implements the device's protocol
+    (drivers/protocols.py); ``sim`` is the simulated world behind a ``sim`` backend (None on hardware)."""
+
+    device: T
+    sim: SimRig | None = None
+
+    def close(self) -> None:
+        """Leave the device safe (torque off, lamps off, arm stopped) and release it; idempotent."""
+        self.device.close()  # type: ignore[attr-defined]
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.device.__exit__(exc_type, exc, tb)  # type: ignore[attr-defined]
+
+
+_SIM_DEVICES = {"servo": "servos", "tof_lamp": "tof_lamp", "spectrometer": "spectrometer", "arm": "arm"}
+
+
+def _dynamixel(rig: RigConfig) -> DynamixelBus:
+    window = rig.stewart.servos  # the calibration IK checks goals against: the bus enforces the same window
+    assert window is not None  # StewartGeometry fills it in
+    return DynamixelBus(rig.servo.dynamixel, tick_min=window.tick_min, tick_max=window.tick_max)
+
+
+# (device, hardware backend) -> its driver, opened on the rig's settings; every other backend is "sim"
+_HARDWARE: Mapping[tuple[str, str], Callable[[RigConfig], object]] = {
+    ("servo", "dynamixel"): _dynamixel,
+    ("tof_lamp", "qtpy"): lambda rig: QtPyToFLampBoard(rig.tof_lamp.qtpy),
+    ("spectrometer", "seabreeze"): lambda rig: SeabreezeSpectrometer(rig.spectrometer.seabreeze),
+    ("spectrometer", "ibsen_pebble"): lambda rig: IbsenPebble(),  # says "not supported yet"
+    ("arm", "ur"): lambda rig: URArm(rig.arm.ur),
+}
+
+
+def sim_world(rig: RigConfig, *, seed: int) -> SimRig:
+    """The simulated world of this rig: its [sim] section, its Stewart geometry, the scan's seed."""
+    from dataclasses import replace
+
+    from prospect_flow.sim import SimRig
+
+    return SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart)
+
+
+def open_backend(rig: RigConfig, device: str, *, seed: int) -> Backend:
+    """Open `device`'s backend ("servo", "tof_lamp", "spectrometer", "arm") as the rig config says.
+
+    A ``sim`` backend gets a simulated world of its own (``[sim]``, the rig's geometry, `seed`);
+    hardware backends raise DriverError (or MissingSDKError naming the extra to install) when the
+    device cannot be opened."""
+    backend = rig.section(device).backend.value
+    if backend != "sim":
+        return Backend(_HARDWARE[device, backend](rig))
+    world = sim_world(rig, seed=seed)
+    return Backend(getattr(world, _SIM_DEVICES[device]), world)
+
+
+def section_keys(device: str) -> tuple[str, ...]:
+    """Every key of a device section in declaration order, sub-table keys dotted ("dynamixel.port"):
+    the keys the example config documents."""
+
+    def keys(cls: type, prefix: str) -> list[str]:
+        hints = typing.get_type_hints(cls)
+        out = []
+        for f in dataclasses.fields(cls):
+            hint = hints[f.name]
+            if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+                out += keys(hint, f"{prefix}{f.name}.")
+            else:
+                out.append(prefix + f.name)
+        return out
+
+    return tuple(keys(DEVICES[device], ""))
