@@ -301,7 +301,7 @@ class Sequencer(Node):
             (topic, plan), = yield Step([(topics.CAMERA_REQUEST.key, req)],
                                         lambda t, m: t in (topics.PLAN.key, PLANNER_ERRORS), what="the plan")
             if topic == PLANNER_ERRORS:
-                raise _Abort(pb.SKIP_NONE, plan.detail)
+                raise _Abort(pb.SKIP_PLAN_FAILED, plan.detail)
             feasible = [vp for vp in plan.viewpoints if vp.feasible]
             if p.max_viewpoints:
                 feasible = feasible[: p.max_viewpoints]

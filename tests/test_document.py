@@ -209,3 +209,68 @@ def test_a_recording_made_before_the_document_is_read_but_not_reprocessed(tmp_pa
     out = subprocess.run([sys.executable, "-m", "prospect_flow", "recover", str(OLD), str(tmp_path / "copy.mcap")],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
+
+
+def _with_host(doc, name, host):
+    import dataclasses
+
+    nodes = tuple(dataclasses.replace(e, host=host) if e.name == name else e for e in doc.nodes)
+    return dataclasses.replace(doc, nodes=nodes)
+
+
+def test_a_node_on_another_host_is_waited_for_with_the_command_to_start_it(tmp_path):
+    import re
+    import shlex
+    import threading
+
+    from prospect_flow.apps import graph
+    from prospect_flow.apps.demo import demo_document
+
+    doc = _with_host(demo_document(samples=2), "calibrator", "rig-pi")
+    assert 'host = "rig-pi"' in doc.to_toml()
+    assert ScanDocument.from_toml(doc.to_toml()).node("calibrator").host == "rig-pi"
+    lines: list[str] = []
+    said = threading.Event()
+    groups: list = []
+
+    def log(line: str) -> None:
+        lines.append(line)
+        if "waiting for calibrator" in line:
+            said.set()
+
+    def up() -> None:
+        groups.append(graph.processes(doc, tmp_path / "demo.mcap", log=log, ready_s=60))
+
+    starter = threading.Thread(target=up)
+    starter.start()
+    assert said.wait(60)
+    (line,) = [s for s in lines if "waiting for calibrator" in s]
+    command = re.search(r"`prospect (.*)`", line).group(1)
+    assert command.startswith("node calibrator --config scan.toml --connect tcp/127.0.0.1:")
+    remote = subprocess.Popen([sys.executable, "-m", "prospect_flow", *shlex.split(command)], cwd=tmp_path,
+                              stdin=subprocess.DEVNULL)
+    try:
+        starter.join(90)
+        assert groups, f"the group never came up: {lines}"
+        with groups[0] as group:
+            assert group.counts()[topics.NODE_INFO.key_for("calibrator")] >= 1
+            assert "calibrator" not in group.names.values()  # not launched by the scan
+    finally:
+        remote.terminate()
+        remote.wait(20)
+
+
+def test_a_node_that_never_comes_is_named(tmp_path):
+    from prospect_flow.apps import graph
+    from prospect_flow.apps.demo import demo_document
+    from prospect_flow.errors import ProspectError
+
+    doc = _with_host(demo_document(samples=2), "calibrator", "rig-pi")
+    with pytest.raises(ProspectError, match="no NodeInfo from calibrator within 3 s"):
+        graph.processes(doc, tmp_path / "demo.mcap", log=lambda s: None, ready_s=3)
+
+
+def test_the_example_scan_document_is_the_resolved_default():
+    path = __import__("pathlib").Path(__file__).parent.parent / "config" / "scan.example.toml"
+    example = load_document(path)
+    assert example.to_toml() == default_document().resolved().to_toml()

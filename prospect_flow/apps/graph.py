@@ -52,20 +52,17 @@ def processes(
     connect: str | None = None,
     prefixes: Mapping[str, Sequence[str]] | None = None,
     zenoh_config: Path | None = None,
+    ready_s: float = 60.0,
 ) -> ProcessGroup:
     """The recorder and every local node of `doc` in its own process over Zenoh, each reading the
-    resolved document written beside the recording; nodes on other hosts are waited for."""
+    resolved document written beside the recording (`scan.toml`); nodes on other hosts (`host` in
+    their table) are waited for, up to `ready_s`, with the command that starts each printed."""
     path = write_document(doc.resolved(), recording.parent)
     args = ("--config", str(path))
-    remote = [e for e in doc.nodes if not e.local]
-    for entry in remote:
-        where = f"--connect {connect}" if connect else "--connect tcp/THIS-HOST:7447"
-        log(f"waiting for {entry.name} on {entry.host}: run `prospect node {entry.name} --config {DOCUMENT_FILE} "
-            f"{where}` there with this scan's {DOCUMENT_FILE}")
     launches = [NodeLaunch(e.name, args) for e in doc.nodes if e.local]
+    remote = [(NodeLaunch(e.name, ("--config", DOCUMENT_FILE)), e.host) for e in doc.nodes if not e.local]
     return ProcessGroup(recording, launches, cli=CLI, recorder_args=("--document", str(path)), log=log,
-                        connect=connect, prefixes=prefixes, zenoh_config=zenoh_config,
-                        remote=[e.name for e in remote])
+                        connect=connect, prefixes=prefixes, zenoh_config=zenoh_config, remote=remote, ready_s=ready_s)
 
 
 @dataclass(frozen=True, slots=True)

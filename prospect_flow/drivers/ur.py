@@ -22,7 +22,6 @@ from numpy.typing import ArrayLike
 
 from prospect_flow.drivers._common import Device, import_sdk, requires_open
 from prospect_flow.errors import ConfigError, DriverError, KinematicsError, UnreachablePoseError
-from prospect_flow.kinematics.rotations import as_rotation_matrix, matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = ["ArmStoppedError", "URArm", "URConfig"]
 
@@ -95,6 +94,8 @@ def _ur_pose(translation: ArrayLike, rotation: ArrayLike) -> list[float]:
     t = np.asarray(translation, dtype=float)
     if t.shape != (3,) or not np.all(np.isfinite(t)):
         raise KinematicsError(f"tool translation must be 3 finite numbers (m), got {t.tolist()}")
+    from prospect_flow.kinematics.rotations import as_rotation_matrix, matrix_to_rotvec  # scipy: on use only
+
     r = as_rotation_matrix(rotation, name="tool rotation")
     if r.shape != (3, 3):
         raise KinematicsError(f"tool rotation must be one (3, 3) matrix, got shape {r.shape}")
@@ -166,6 +167,8 @@ class URArm(Device):
         pose = np.asarray(self._call("getActualTCPPose", self._receive.getActualTCPPose), dtype=float)
         if pose.shape != (6,) or not np.all(np.isfinite(pose)):
             raise DriverError(f"{self._name}: the controller reported an invalid TCP pose {pose.tolist()}")
+        from prospect_flow.kinematics.rotations import rotvec_to_matrix
+
         return pose[:3].copy(), rotvec_to_matrix(pose[3:])
 
     def stop(self) -> None:
@@ -229,6 +232,8 @@ class URArm(Device):
 
     def _check_arrived(self, pose: list[float]) -> None:
         t, r = self.tool_pose()
+        from prospect_flow.kinematics.rotations import rotvec_to_matrix
+
         target_r = rotvec_to_matrix(np.asarray(pose[3:]))
         dp = float(np.linalg.norm(t - np.asarray(pose[:3])))
         cos = (np.trace(target_r.T @ r) - 1.0) / 2.0

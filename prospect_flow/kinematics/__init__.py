@@ -1,40 +1,41 @@
 """Kinematics: Stewart platform (IK, FK, workspace, servo ticks), ToF surface normal, pose metrics.
 
-The arm model (pinocchio) lives in :mod:`prospect_flow.kinematics.arm` and is not imported here, so
-importing this package stays light.
+The names below are re-exported lazily (PEP 562): importing one submodule, such as the Stewart
+geometry a scan document needs, does not import the others (scipy's metrics, the ToF fits). The arm
+model (pinocchio) lives in :mod:`prospect_flow.kinematics.arm`.
 """
 
-from prospect_flow.kinematics.metrics import (
-    PoseErrorStats,
-    pose_error_stats,
-    position_rmse,
-    quaternion_error,
-    rotation_error,
-)
-from prospect_flow.kinematics.rotations import Pose, euler_zyx_to_matrix, matrix_to_euler_zyx
-from prospect_flow.kinematics.stewart import (
-    LegStatus,
-    PoseBox,
-    ServoCalibration,
-    StewartGeometry,
-    StewartIK,
-    StewartUnreachableError,
-    forward_kinematics,
-    goal_ticks,
-    inverse_kinematics,
-    neutral_pose,
-    raise_if_unreachable,
-    workspace,
-)
-from prospect_flow.kinematics.tof import (
-    EstimateReason,
-    SurfaceEstimate,
-    SurfaceEstimateError,
-    ToFLayout,
-    VL53L4CDStatus,
-    estimate_surface,
-    match_surface,
-)
+import importlib
+
+_EXPORTS = {
+    "PoseErrorStats": "prospect_flow.kinematics.metrics",
+    "pose_error_stats": "prospect_flow.kinematics.metrics",
+    "position_rmse": "prospect_flow.kinematics.metrics",
+    "quaternion_error": "prospect_flow.kinematics.metrics",
+    "rotation_error": "prospect_flow.kinematics.metrics",
+    "Pose": "prospect_flow.kinematics.rotations",
+    "euler_zyx_to_matrix": "prospect_flow.kinematics.rotations",
+    "matrix_to_euler_zyx": "prospect_flow.kinematics.rotations",
+    "LegStatus": "prospect_flow.kinematics.stewart",
+    "PoseBox": "prospect_flow.kinematics.stewart",
+    "ServoCalibration": "prospect_flow.kinematics.stewart",
+    "StewartGeometry": "prospect_flow.kinematics.stewart",
+    "StewartIK": "prospect_flow.kinematics.stewart",
+    "StewartUnreachableError": "prospect_flow.kinematics.stewart",
+    "forward_kinematics": "prospect_flow.kinematics.stewart",
+    "goal_ticks": "prospect_flow.kinematics.stewart",
+    "inverse_kinematics": "prospect_flow.kinematics.stewart",
+    "neutral_pose": "prospect_flow.kinematics.stewart",
+    "raise_if_unreachable": "prospect_flow.kinematics.stewart",
+    "workspace": "prospect_flow.kinematics.stewart",
+    "EstimateReason": "prospect_flow.kinematics.tof",
+    "SurfaceEstimate": "prospect_flow.kinematics.tof",
+    "SurfaceEstimateError": "prospect_flow.kinematics.tof",
+    "ToFLayout": "prospect_flow.kinematics.tof",
+    "VL53L4CDStatus": "prospect_flow.kinematics.tof",
+    "estimate_surface": "prospect_flow.kinematics.tof",
+    "match_surface": "prospect_flow.kinematics.tof",
+}
 
 __all__ = [
     "EstimateReason",
@@ -65,3 +66,10 @@ __all__ = [
     "rotation_error",
     "workspace",
 ]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -65,7 +65,7 @@ class SkipReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SKIP_NO_ANSWER: _ClassVar[SkipReason]
     SKIP_DEVICE_LOST: _ClassVar[SkipReason]
     SKIP_OPERATOR_ABORT: _ClassVar[SkipReason]
-    SKIP_DEVICE_FAULT: _ClassVar[SkipReason]
+    SKIP_PLAN_FAILED: _ClassVar[SkipReason]
 
 class Correction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -125,7 +125,7 @@ SKIP_TIMEOUT: SkipReason
 SKIP_NO_ANSWER: SkipReason
 SKIP_DEVICE_LOST: SkipReason
 SKIP_OPERATOR_ABORT: SkipReason
-SKIP_DEVICE_FAULT: SkipReason
+SKIP_PLAN_FAILED: SkipReason
 CORRECTION_NONE: Correction
 CORRECTION_APPLIED: Correction
 CORRECTION_NO_SURFACE: Correction

@@ -161,9 +161,10 @@ class ProcessGroup:
         connect: str | None = None,
         prefixes: Mapping[str, Sequence[str]] | None = None,
         zenoh_config: Path | None = None,
-        remote: Sequence[str] = (),
+        remote: Sequence[tuple[NodeLaunch, str]] = (),
     ) -> None:
-        """`remote` names nodes started elsewhere: not launched, but waited for like the others."""
+        """`remote`: (launch, host) of nodes started elsewhere: not launched here, but waited for like
+        the others, with the command that starts each one printed."""
         self.log = log
         self.reported: set[subprocess.Popen] = set()
         self.names: dict[subprocess.Popen, str] = {}
@@ -185,15 +186,20 @@ class ProcessGroup:
         self.cli = tuple(cli)
         self._start("recorder", ["record", str(recording), *recorder_args, *zenoh_args], env,
                     prefixes.get("recorder", ()))
+        join = zenoh_args if connect is not None else ["--connect", where]
+        for launch, host in remote:
+            log(f"waiting for {launch.name} on {host}: start it there with "
+                f"`prospect {' '.join([*launch.cli_args(), *join])}`")
         try:
             for launch in nodes:
                 self._start(launch.name, [*launch.cli_args(), *zenoh_args], env, prefixes.get(launch.name, ()))
-            self.bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", len(self.procs) + len(remote), timeout_s=ready_s)
+            self.bus.wait_alive(f"{topics.CONTROL_PREFIX}/alive/**", len(self.procs), timeout_s=ready_s)
             deadline = time.monotonic() + ready_s
-            wanted = [topics.NODE_INFO.key_for(n) for n in (*(n.name for n in nodes), *remote)]
-            while not all(self.counts().get(k, 0) for k in wanted):  # every node -> recorder path works
-                if time.monotonic() > deadline:
-                    raise ProspectError("the recorder never heard from every node (are they connected?)")
+            wanted = {topics.NODE_INFO.key_for(n.name): n.name for n in (*nodes, *(launch for launch, _ in remote))}
+            while missing := [name for key, name in wanted.items() if not self.counts().get(key, 0)]:
+                if time.monotonic() > deadline:  # every node -> recorder path works, or we say who is missing
+                    raise ProspectError(f"no NodeInfo from {', '.join(missing)} within {ready_s:g} s "
+                                        "(not started, or not connected to this scan's Zenoh network?)")
                 self._exited()
                 time.sleep(0.05)
         except BaseException:

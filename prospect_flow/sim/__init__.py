@@ -37,26 +37,34 @@ the scan's ``[scan].seed``, never from the ``[sim]`` table), one per device, so 
 same calls give bit-identical samples.
 """
 
-from prospect_flow.sim.config import (
-    ArmSimConfig,
-    CameraSimConfig,
-    LampSimConfig,
-    ServoSimConfig,
-    SimRigConfig,
-    SpectrometerSimConfig,
-    ToFSimConfig,
-)
-from prospect_flow.sim.devices import (
-    Footprint,
-    SimArm,
-    SimDepthCamera,
-    SimServoBus,
-    SimSpectrometer,
-    SimToFLampBoard,
-)
-from prospect_flow.sim.rig import SimRig
-from prospect_flow.sim.scenes import SCENE_BUILDERS, PartKind, Scene, build_scene
-from prospect_flow.sim.world import FLIP, ProbeCover, World, arm_frame_to_tool
+import importlib
+
+# name -> module, loaded on first use (PEP 562): a scan document reads the [sim] config without
+# building scenes or devices
+_EXPORTS = {
+    "ArmSimConfig": "prospect_flow.sim.config",
+    "CameraSimConfig": "prospect_flow.sim.config",
+    "LampSimConfig": "prospect_flow.sim.config",
+    "ServoSimConfig": "prospect_flow.sim.config",
+    "SimRigConfig": "prospect_flow.sim.config",
+    "SpectrometerSimConfig": "prospect_flow.sim.config",
+    "ToFSimConfig": "prospect_flow.sim.config",
+    "Footprint": "prospect_flow.sim.devices",
+    "SimArm": "prospect_flow.sim.devices",
+    "SimDepthCamera": "prospect_flow.sim.devices",
+    "SimServoBus": "prospect_flow.sim.devices",
+    "SimSpectrometer": "prospect_flow.sim.devices",
+    "SimToFLampBoard": "prospect_flow.sim.devices",
+    "SimRig": "prospect_flow.sim.rig",
+    "SCENE_BUILDERS": "prospect_flow.sim.scenes",
+    "PartKind": "prospect_flow.sim.scenes",
+    "Scene": "prospect_flow.sim.scenes",
+    "build_scene": "prospect_flow.sim.scenes",
+    "FLIP": "prospect_flow.sim.world",
+    "ProbeCover": "prospect_flow.sim.world",
+    "World": "prospect_flow.sim.world",
+    "arm_frame_to_tool": "prospect_flow.sim.world",
+}
 
 __all__ = [
     "FLIP",
@@ -82,3 +90,10 @@ __all__ = [
     "arm_frame_to_tool",
     "build_scene",
 ]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -2,24 +2,37 @@
 
 Modules, each importing only those above it: ``failures`` (why a leg fails), ``servos`` (angle ⇄
 tick mapping), ``config`` (the ``[stewart]`` table), ``geometry`` (StewartGeometry, the published
-one), ``ik``, ``fk``, ``workspace``. Every function takes the geometry explicitly:
+one), ``ik``, ``fk``, ``reach`` (the workspace). Every function takes the geometry explicitly:
 ``StewartGeometry.prospect()`` is the published PROSPECT one.
 """
 
-from prospect_flow.kinematics.stewart.config import ServoTable, StewartTable
-from prospect_flow.kinematics.stewart.failures import LegFailure, LegStatus, StewartUnreachableError
-from prospect_flow.kinematics.stewart.fk import forward_kinematics
-from prospect_flow.kinematics.stewart.geometry import StewartGeometry, neutral_pose
-from prospect_flow.kinematics.stewart.ik import StewartIK, goal_ticks, inverse_kinematics, raise_if_unreachable
-from prospect_flow.kinematics.stewart.servos import (
-    N_LEGS,
-    PROSPECT_DIRECTION,
-    RAD_PER_TICK,
-    TICKS_CENTRE,
-    TICKS_PER_REV,
-    ServoCalibration,
-)
-from prospect_flow.kinematics.stewart.workspace import PoseBox, WorkspaceReport, workspace
+import importlib
+
+# name -> submodule; loaded on first use (PEP 562), so the geometry a scan document needs comes
+# without IK/FK and their scipy rotations
+_EXPORTS = {
+    "ServoTable": "prospect_flow.kinematics.stewart.config",
+    "StewartTable": "prospect_flow.kinematics.stewart.config",
+    "LegFailure": "prospect_flow.kinematics.stewart.failures",
+    "LegStatus": "prospect_flow.kinematics.stewart.failures",
+    "StewartUnreachableError": "prospect_flow.kinematics.stewart.failures",
+    "forward_kinematics": "prospect_flow.kinematics.stewart.fk",
+    "StewartGeometry": "prospect_flow.kinematics.stewart.geometry",
+    "neutral_pose": "prospect_flow.kinematics.stewart.geometry",
+    "StewartIK": "prospect_flow.kinematics.stewart.ik",
+    "goal_ticks": "prospect_flow.kinematics.stewart.ik",
+    "inverse_kinematics": "prospect_flow.kinematics.stewart.ik",
+    "raise_if_unreachable": "prospect_flow.kinematics.stewart.ik",
+    "N_LEGS": "prospect_flow.kinematics.stewart.servos",
+    "PROSPECT_DIRECTION": "prospect_flow.kinematics.stewart.servos",
+    "RAD_PER_TICK": "prospect_flow.kinematics.stewart.servos",
+    "TICKS_CENTRE": "prospect_flow.kinematics.stewart.servos",
+    "TICKS_PER_REV": "prospect_flow.kinematics.stewart.servos",
+    "ServoCalibration": "prospect_flow.kinematics.stewart.servos",
+    "PoseBox": "prospect_flow.kinematics.stewart.reach",
+    "WorkspaceReport": "prospect_flow.kinematics.stewart.reach",
+    "workspace": "prospect_flow.kinematics.stewart.reach",
+}
 
 __all__ = [
     "N_LEGS",
@@ -44,3 +57,10 @@ __all__ = [
     "raise_if_unreachable",
     "workspace",
 ]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
