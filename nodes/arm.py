@@ -9,9 +9,8 @@ command until released; any fault stops the arm too. Closing stops it and the RT
 
 from __future__ import annotations
 
-from prospect_flow.nodes.devices import ArmHandler, DeviceNode, Handlers
-
 from prospect_flow import topics
+from prospect_flow.nodes.devices import ArmHandler, DeviceNode, Handlers
 
 
 class ArmNode(DeviceNode):

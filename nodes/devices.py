@@ -174,7 +174,7 @@ class SpectrometerHandler:
         return out
 
 
-BASE_FRAME, TOOL_FRAME, PLATFORM_FRAME = "base", "tool", "platform"
+BASE_FRAME, TOOL_FRAME, PLATFORM_FRAME, CAMERA_FRAME = "base", "tool", "platform", "camera"
 
 
 def tool_frames(translation, rotation, stamp_ns: int) -> list[Reply]:
@@ -224,10 +224,15 @@ class CameraHandler:
         self.backend, self.clock, self.pose, self.frame_id = backend, clock, pose, frame_id
 
     def on_request(self, req: pb.CameraRequest) -> list[Reply]:
+        from prospect_flow.messages.geometry import frame_transform
+
         points = self.backend.capture()
-        msg = point_cloud(points, stamp_ns=self.clock.now_ns(), frame_id=self.frame_id)
-        to_pose(*self.pose(), out=msg.pose)  # the camera in the arm base frame: the cloud's origin
-        return [(topics.CAMERA_POINTS.key, msg)]
+        stamp = self.clock.now_ns()
+        msg = point_cloud(points, stamp_ns=stamp, frame_id=self.frame_id)
+        translation, rotation = self.pose()
+        to_pose(translation, rotation, out=msg.pose)  # the camera in the arm base frame: the cloud's origin
+        tf = frame_transform(BASE_FRAME, CAMERA_FRAME, translation, rotation, stamp_ns=stamp)
+        return [(topics.CAMERA_POINTS.key, msg), (topics.TF.key, tf)]
 
 
 class DeviceNode(Node):

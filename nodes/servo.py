@@ -14,11 +14,11 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from prospect_flow.nodes.devices import DeviceNode, Handlers, ServoHandler
 
 from prospect_flow import topics
 from prospect_flow.drivers.protocols import ServoBus
 from prospect_flow.errors import DriverError
+from prospect_flow.nodes.devices import DeviceNode, Handlers, ServoHandler
 from prospect_flow.rig.config import SettleConfig
 
 

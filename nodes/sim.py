@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from prospect_flow import topics
+from prospect_flow.errors import ConfigError
+from prospect_flow.messages import pb
 from prospect_flow.nodes.devices import (
     ArmHandler,
     CameraHandler,
@@ -18,9 +21,6 @@ from prospect_flow.nodes.devices import (
     SpectrometerHandler,
     ToFLampHandler,
 )
-
-from prospect_flow import topics
-from prospect_flow.messages import pb
 from prospect_flow.runtime.node import Node
 
 _COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
@@ -31,7 +31,20 @@ class Params:
     realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
 
 
+# device -> (its input topics, its output topics) on the bus
+_DEVICE_TOPICS = {
+    "servo": ((topics.SERVO_COMMAND.key,), (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo"))),
+    "tof_lamp": ((topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key), (topics.LAMP_STATE.key, topics.TOF_RANGES.key)),
+    "spectrometer": ((topics.SPECTRUM_REQUEST.key,), (topics.SPECTRUM_RAW.key,)),
+    "arm": ((topics.ARM_COMMAND.key,), (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key)),
+    "camera": ((topics.CAMERA_REQUEST.key,), (topics.CAMERA_POINTS.key, topics.TF.key)),
+}
+
+
 class Sim(Node):
+    """Every device of the document whose backend is `sim`, on one world; the other devices run as
+    their own nodes (servo, tof_lamp, ...), so the inputs and outputs are those of the simulated ones."""
+
     name = "sim"
     inputs = (
         topics.SERVO_COMMAND.key, topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key,
@@ -62,15 +75,23 @@ class Sim(Node):
         camera = CameraHandler(self.rig.camera, clock, pose=lambda: (self.rig.camera_pose.translation,
                                                                      self.rig.camera_pose.rotation))
         self._origin: tuple[float, int] | None = None
-        self.handlers = {
-            topics.SERVO_COMMAND.key: servos.on_command,
-            topics.LAMP_COMMAND.key: lamps.on_lamp,
-            topics.TOF_REQUEST.key: lamps.on_request,
-            topics.SPECTRUM_REQUEST.key: spectrometer.on_request,
-            topics.ARM_COMMAND.key: arm.on_command,
-            topics.CAMERA_REQUEST.key: camera.on_request,
-            topics.ESTOP.key: estop.on_estop,
+        handlers = {
+            "servo": {topics.SERVO_COMMAND.key: servos.on_command},
+            "tof_lamp": {topics.LAMP_COMMAND.key: lamps.on_lamp, topics.TOF_REQUEST.key: lamps.on_request},
+            "spectrometer": {topics.SPECTRUM_REQUEST.key: spectrometer.on_request},
+            "arm": {topics.ARM_COMMAND.key: arm.on_command},
+            "camera": {topics.CAMERA_REQUEST.key: camera.on_request},
         }
+        simulated = [d for d in _DEVICE_TOPICS if rig.section(d).backend.value == "sim"]
+        if not simulated:
+            raise ConfigError("nodes.sim: no device of this rig is simulated (every backend is hardware): "
+                              "remove the sim node")
+        self.handlers = {topics.ESTOP.key: estop.on_estop}
+        for device in simulated:
+            self.handlers.update(handlers[device])
+        self.inputs = tuple(self.handlers)
+        outs = [t for d in simulated for t in _DEVICE_TOPICS[d][1]]
+        self.outputs = (*dict.fromkeys(outs), topics.CLOCK.key)
 
     def close(self) -> None:
         self.rig.close()

@@ -9,9 +9,8 @@ they are requested (on the hardware the operator caps the fiber or shows the Spe
 
 from __future__ import annotations
 
-from prospect_flow.nodes.devices import DeviceNode, Handlers, SpectrometerHandler
-
 from prospect_flow import topics
+from prospect_flow.nodes.devices import DeviceNode, Handlers, SpectrometerHandler
 
 
 class SpectrometerNode(DeviceNode):

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import time
 
-from prospect_flow.nodes.devices import DeviceNode, Handlers, ToFLampHandler
-
 from prospect_flow import topics
+from prospect_flow.nodes.devices import DeviceNode, Handlers, ToFLampHandler
 from prospect_flow.runtime.clock import NS_PER_S
 
 

@@ -12,10 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from prospect_flow.nodes.arm import ArmNode
-from prospect_flow.nodes.servo import PresentPositionSettle, ServoNode
-from prospect_flow.nodes.spectrometer import SpectrometerNode
-from prospect_flow.nodes.tof_lamp import ToFLampNode
 from test_drivers_spectrometers import StubDevice, StubSeaBreezeError
 from test_drivers_ur import StubControl, StubReceive
 
@@ -28,6 +24,10 @@ from prospect_flow.errors import ConfigError, DriverError
 from prospect_flow.kinematics.stewart import StewartGeometry, goal_ticks, inverse_kinematics, neutral_pose
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
+from prospect_flow.nodes.arm import ArmNode
+from prospect_flow.nodes.servo import PresentPositionSettle, ServoNode
+from prospect_flow.nodes.spectrometer import SpectrometerNode
+from prospect_flow.nodes.tof_lamp import ToFLampNode
 from prospect_flow.rig import DEVICES, RigConfig, load_rig, section_keys
 from prospect_flow.rig.config import SettleConfig
 from prospect_flow.rig.document import ScanDocument, load_document

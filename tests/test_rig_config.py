@@ -12,6 +12,7 @@ import tomllib
 import types
 from pathlib import Path
 
+import numpy as np
 import pytest
 import tomli_w
 from test_drivers_spectrometers import StubDevice, StubSeaBreezeError
@@ -29,7 +30,8 @@ from prospect_flow.rig import DEVICES, ArmBackend, RigConfig, load_rig, open_bac
 from prospect_flow.rig.config import ArmSection, ServoSection, SettleConfig, SpectrometerSection, ToFLampSection
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "config" / "rig.example.toml"
-DRIVER_CONFIG = {"servo": "dynamixel", "tof_lamp": "qtpy", "spectrometer": "seabreeze", "arm": "ur"}  # sub-tables
+DRIVER_CONFIG = {"servo": "dynamixel", "tof_lamp": "qtpy", "spectrometer": "seabreeze", "arm": "ur",
+                 "camera": "file"}  # sub-tables
 
 
 def _flat(table: dict, prefix: str = "") -> dict[str, object]:
@@ -67,13 +69,14 @@ def test_sections_embed_the_driver_configs():
 
 def test_the_example_loads_and_documents_every_key_with_its_default():
     rig = load_rig(EXAMPLE)
-    assert [rig.section(d).backend.value for d in DEVICES] == ["dynamixel", "qtpy", "seabreeze", "ur"]
+    assert [rig.section(d).backend.value for d in DEVICES] == ["dynamixel", "qtpy", "seabreeze", "ur", "azure_kinect"]
     assert (rig.servo.dynamixel.port, rig.tof_lamp.qtpy.port) == ("/dev/ttyUSB0", "/dev/ttyACM0")
     assert (rig.arm.ur.host, rig.arm.ur.tcp_offset) == ("192.168.1.10", (0.0, 0.0, 0.05, 0.0, 0.0, 0.0))
     doc = tomllib.loads(EXAMPLE.read_text())
     defaults = RigConfig().to_mapping()
-    # What the example sets on purpose: hardware backends, the arm's address and TCP (no default: None).
-    chosen = {"backend", "ur.host", "ur.tcp_offset"}
+    # What the example sets on purpose: hardware backends, the arm's address and TCP, the camera's pose
+    # (no default: None).
+    chosen = {"backend", "ur.host", "ur.tcp_offset", "to_base"}
     for device in DEVICES:
         shown = _flat(doc[device])
         assert sorted(shown) == sorted(section_keys(device)), device  # every key (TOML puts sub-tables last)
@@ -174,6 +177,8 @@ def sdk_stubs(monkeypatch):
 
 def test_open_backend_hands_each_driver_its_config(tmp_path, sdk_stubs):
     control, hosts = sdk_stubs
+    cloud = tmp_path / "cloud.npz"
+    np.savez(cloud, points=np.random.default_rng(0).uniform(size=(10, 3)))
     with ServoChainEmulator() as servos, QtPyBoardEmulator() as board:
         rig = RigConfig.from_mapping({
             "servo": {"backend": "dynamixel", "dynamixel": {"port": servos.port, "latency_ms": 12.0,
@@ -182,6 +187,8 @@ def test_open_backend_hands_each_driver_its_config(tmp_path, sdk_stubs):
             "spectrometer": {"backend": "seabreeze", "seabreeze": {"serial_number": "USB2+F07777",
                                                                    "integration_time_us": 20_000}},
             "arm": {"backend": "ur", "ur": {"host": "192.0.2.10", "tcp_offset": [0, 0, 0.05, 0, 0, 0]}},
+            "camera": {"backend": "file", "to_base": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+                       "file": {"path": str(cloud)}},
             "stewart": {"servos": {"tick_min": [1100] * 6, "tick_max": [3000] * 6}},
         })
         for device in DEVICES:
@@ -197,13 +204,15 @@ def test_open_backend_hands_each_driver_its_config(tmp_path, sdk_stubs):
 
 
 def test_every_hardware_backend_opens_its_driver(tmp_path, monkeypatch):
-    for module in ("seabreeze", "seabreeze.spectrometers", "rtde_control", "rtde_receive"):
+    for module in ("seabreeze", "seabreeze.spectrometers", "rtde_control", "rtde_receive", "pyk4a", "pyrealsense2"):
         monkeypatch.setitem(sys.modules, module, None)  # no SDK: the driver says which extra to install
     for device, section in DEVICES.items():
         backend_type = type(section().backend)
         for backend in backend_type:
             table = {"backend": backend.value, "dynamixel": {"port": str(tmp_path / "none")},
-                     "qtpy": {"port": str(tmp_path / "none")}, "ur": {"host": "192.0.2.10"}}
+                     "qtpy": {"port": str(tmp_path / "none")}, "ur": {"host": "192.0.2.10"},
+                     "file": {"path": str(tmp_path / "none.ply")},
+                     "to_base": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}
             fields = {f.name for f in dataclasses.fields(section)}
             rig = RigConfig.from_mapping({device: {k: v for k, v in table.items() if k in fields}})
             if backend.value == "sim":

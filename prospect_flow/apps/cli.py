@@ -60,10 +60,10 @@ def cmd_record(args) -> int:
         raise ConfigError(f"{args.out} exists; pass --force to overwrite it")
     metadata = ()
     if args.document is not None:  # the scan's resolved document, written first into the recording
-        from prospect_flow.rig.document import load_document
+        from prospect_flow.rig.stored import metadata_for, read_document_text
 
-        doc = load_document(args.document)
-        metadata = tuple((name, tuple(sorted(d.items()))) for name, d in doc.metadata().items())
+        record = metadata_for(read_document_text(args.document))
+        metadata = tuple((name, tuple(sorted(d.items()))) for name, d in record.items())
     config = RecordConfig(args.out, patterns=tuple(args.topics or ["prospect/**"]), excludes=tuple(args.exclude),
                           fsync=args.fsync, metadata=metadata)
     stop = stop_on_signals()
@@ -216,6 +216,47 @@ def cmd_view(args) -> int:
     return 0
 
 
+def _matrix(text: str) -> tuple[tuple[float, ...], ...]:
+    """`--to-base`: "identity" or 16 numbers, row-major, comma- or space-separated."""
+    if text.strip().lower() == "identity":
+        return tuple(tuple(1.0 if i == j else 0.0 for j in range(4)) for i in range(4))
+    try:
+        values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise ConfigError(f"--to-base {text!r}: expected 'identity' or 16 numbers (a 4x4 matrix, row-major)") from None
+    if len(values) != 16:
+        raise ConfigError(f"--to-base: expected 16 numbers (a 4x4 matrix, row-major), got {len(values)}")
+    return tuple(tuple(values[4 * i: 4 * i + 4]) for i in range(4))
+
+
+def cmd_plan(args) -> int:
+    import dataclasses
+
+    from prospect_flow.apps.plan import file_document, plan_cloud
+    from prospect_flow.apps.scan import scan_document
+    from prospect_flow.rig.config import check_rigid
+    from prospect_flow.rig.document import load_document
+
+    if not args.cloud.exists():
+        raise ConfigError(f"{args.cloud}: no such file or directory")
+    doc = load_document(args.config) if args.config is not None else None
+    doc = scan_document(doc, mode=args.mode, voxel_m=args.voxel)
+    camera = doc.rig.camera
+    if args.to_base is not None:
+        matrix = _matrix(args.to_base)
+        check_rigid(matrix, "--to-base")
+        camera = dataclasses.replace(camera, to_base=matrix)
+    if args.scale_m is not None:
+        camera = dataclasses.replace(camera, file=dataclasses.replace(camera.file, scale_m=args.scale_m))
+    doc = file_document(dataclasses.replace(doc, rig=dataclasses.replace(doc.rig, camera=camera)), args.cloud)
+    res = plan_cloud(doc, args.out, view=not args.no_view)
+    print(f"{args.cloud}: {res.points} points, object cloud {res.object_points} points")
+    print(f"planned {res.planned} viewpoints, coverage {res.coverage:.3f}"
+          + "".join(f"; dropped {n} x {reason}" for reason, n in sorted(res.dropped.items())))
+    print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
+    return 0
+
+
 class _Progress:
     """A rich progress bar over viewpoints, fed by scan events."""
 
@@ -341,6 +382,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
     s.add_argument("--zenoh-config", type=Path, metavar="FILE", help="with --connect: a Zenoh config for every process")
     s.set_defaults(func=cmd_scan)
+
+    pl = sub.add_parser("plan", help="plan viewpoints (Algorithm 1) on a point cloud file, no robot needed")
+    pl.add_argument("cloud", type=Path, metavar="CLOUD", help="PLY, PCD, XYZ or NPZ (metres, camera frame)")
+    pl.add_argument("--config", type=Path, metavar="SCAN.toml", help="the scan document (geometry, planner, camera)")
+    pl.add_argument("--to-base", metavar="MATRIX", help="camera -> arm base transform: 'identity' or 16 numbers "
+                    "row-major (default: the document's camera.to_base)")
+    pl.add_argument("--scale-m", type=float, metavar="S", help="multiply coordinates (a cloud in mm: 0.001)")
+    pl.add_argument("--mode", choices=("normal", "three-axis", "no-rotation"), help="nodes.planner.mode")
+    pl.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m")
+    pl.add_argument("--out", type=Path, default=Path("out/plan"), help="writes plan.mcap and plan.rrd here")
+    pl.add_argument("--no-view", action="store_true", help="do not write the Rerun view")
+    pl.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")
     e.add_argument("name", choices=("ablation", "alignment", "kinematics"))

@@ -30,7 +30,7 @@ DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
     topics.ESTOP.key: ("sequencer", "operator"),
     topics.ARM_COMMAND.key: ("sequencer",),
 }
-DEFAULT_ROLES = ("kinematics", "sequencer", "operator", "sim", "servo", "tof_lamp", "spectrometer", "arm",
+DEFAULT_ROLES = ("kinematics", "sequencer", "operator", "sim", "servo", "tof_lamp", "spectrometer", "arm", "camera",
                  "planner", "calibrator", "annotator", "recorder", "observer")
 
 

@@ -13,6 +13,8 @@ dataclass of each hardware driver as a sub-table, defined, defaulted and checked
     [spectrometer.seabreeze]     SeabreezeConfig (drivers/spectrometers.py)
     [arm]                        ArmSection: backend
     [arm.ur]                     URConfig (drivers/ur.py)
+    [camera]                     CameraSection: backend, to_base (the camera -> arm base transform)
+    [camera.file]                FileCameraConfig (drivers/cameras.py), likewise azure_kinect, realsense
 
 ``[stewart]`` is the platform geometry and servo calibration: its ``[stewart.servos]`` tick window is
 the one IK checks against and the one the servo driver is given (it is no ``[servo.dynamixel]`` key).
@@ -39,6 +41,16 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Generic, Self, TypeVar
 
+import numpy as np
+
+from prospect_flow.drivers.cameras import (
+    AzureKinect,
+    AzureKinectConfig,
+    FileCamera,
+    FileCameraConfig,
+    RealSense,
+    RealSenseConfig,
+)
 from prospect_flow.drivers.dynamixel import DynamixelBus, DynamixelConfig
 from prospect_flow.drivers.qtpy import QtPyConfig, QtPyToFLampBoard
 from prospect_flow.drivers.spectrometers import IbsenPebble, SeabreezeConfig, SeabreezeSpectrometer
@@ -55,6 +67,8 @@ __all__ = [
     "ArmBackend",
     "ArmSection",
     "Backend",
+    "CameraBackend",
+    "CameraSection",
     "RigConfig",
     "ServoBackend",
     "ServoSection",
@@ -65,6 +79,7 @@ __all__ = [
     "ToFLampSection",
     "load_rig",
     "open_backend",
+    "check_rigid",
     "section_keys",
 ]
 
@@ -90,6 +105,13 @@ class SpectrometerBackend(enum.Enum):
 class ArmBackend(enum.Enum):
     SIM = "sim"
     UR = "ur"
+
+
+class CameraBackend(enum.Enum):
+    SIM = "sim"
+    FILE = "file"
+    AZURE_KINECT = "azure_kinect"
+    REALSENSE = "realsense"
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,7 +183,58 @@ class ArmSection:
             raise ConfigError("ur.host: required with backend 'ur' (the controller's address, e.g. 192.168.1.10)")
 
 
-DeviceSection = ServoSection | ToFLampSection | SpectrometerSection | ArmSection
+Matrix4 = tuple[tuple[float, float, float, float], ...]
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSection:
+    """The depth camera whose cloud the planner starts from (the paper's Azure Kinect): simulated, a
+    user's cloud file or directory of frames (``file``), an Azure Kinect (pyk4a) or a RealSense
+    (pyrealsense2). ``to_base`` is the paper's Camera To Arm Base Transform: a 4 × 4 rigid transform
+    (rows; metres) taking camera-frame points (x right, y down, z forward) to the arm base frame.
+    Required with a hardware or file backend; with ``sim`` it places the simulated camera (default:
+    the [sim.camera] look-at pose)."""
+
+    backend: CameraBackend = CameraBackend.SIM
+    to_base: Matrix4 | None = None
+    file: FileCameraConfig = field(default_factory=FileCameraConfig)
+    azure_kinect: AzureKinectConfig = field(default_factory=AzureKinectConfig)
+    realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
+
+    def __post_init__(self) -> None:
+        if self.to_base is None:
+            if self.backend is not CameraBackend.SIM:
+                raise ConfigError(f"to_base: required with backend {self.backend.value!r} (the camera -> arm base "
+                                  "transform, 4 rows of 4 numbers)")
+            return
+        check_rigid(self.to_base, "to_base")
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(translation (3,), rotation (3, 3)) of the camera in the arm base frame, or None (sim default)."""
+        if self.to_base is None:
+            return None
+        m = np.asarray(self.to_base, dtype=float)
+        return m[:3, 3].copy(), m[:3, :3].copy()
+
+
+def check_rigid(matrix: object, name: str, *, tolerance: float = 1e-6) -> np.ndarray:
+    """A 4 × 4 proper rigid transform (orthonormal rotation, det +1, last row 0 0 0 1), or ConfigError."""
+    m = np.asarray(matrix, dtype=float)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ConfigError(f"{name}: expected 4 rows of 4 finite numbers, got shape {m.shape}")
+    if not np.allclose(m[3], (0.0, 0.0, 0.0, 1.0), atol=tolerance):
+        raise ConfigError(f"{name}: the last row must be [0, 0, 0, 1], got {m[3].tolist()}")
+    r = m[:3, :3]
+    error = float(np.abs(r.T @ r - np.eye(3)).max())
+    if error > tolerance:
+        raise ConfigError(f"{name}: the rotation is not orthonormal (|RᵀR − I| = {error:.2g}); a scale or "
+                          "shear is not a camera pose")
+    if np.linalg.det(r) < 0:
+        raise ConfigError(f"{name}: the rotation is a reflection (det < 0): check the axis order")
+    return m
+
+
+DeviceSection = ServoSection | ToFLampSection | SpectrometerSection | ArmSection | CameraSection
 
 # rig config section == device node name -> its section type
 DEVICES: Mapping[str, type] = {
@@ -169,6 +242,7 @@ DEVICES: Mapping[str, type] = {
     "tof_lamp": ToFLampSection,
     "spectrometer": SpectrometerSection,
     "arm": ArmSection,
+    "camera": CameraSection,
 }
 
 
@@ -180,6 +254,7 @@ class RigConfig:
     tof_lamp: ToFLampSection = field(default_factory=ToFLampSection)
     spectrometer: SpectrometerSection = field(default_factory=SpectrometerSection)
     arm: ArmSection = field(default_factory=ArmSection)
+    camera: CameraSection = field(default_factory=CameraSection)
     stewart: StewartGeometry = field(default_factory=StewartGeometry.prospect)
     sim: SimRigConfig = field(default_factory=SimRigConfig)
     path: str = ""
@@ -255,7 +330,8 @@ class Backend(Generic[T]):
         self.device.__exit__(exc_type, exc, tb)  # type: ignore[attr-defined]
 
 
-_SIM_DEVICES = {"servo": "servos", "tof_lamp": "tof_lamp", "spectrometer": "spectrometer", "arm": "arm"}
+_SIM_DEVICES = {"servo": "servos", "tof_lamp": "tof_lamp", "spectrometer": "spectrometer", "arm": "arm",
+                "camera": "camera"}
 
 
 def _dynamixel(rig: RigConfig) -> DynamixelBus:
@@ -271,6 +347,9 @@ _HARDWARE: Mapping[tuple[str, str], Callable[[RigConfig], object]] = {
     ("spectrometer", "seabreeze"): lambda rig: SeabreezeSpectrometer(rig.spectrometer.seabreeze),
     ("spectrometer", "ibsen_pebble"): lambda rig: IbsenPebble(),  # says "not supported yet"
     ("arm", "ur"): lambda rig: URArm(rig.arm.ur),
+    ("camera", "file"): lambda rig: FileCamera(rig.camera.file),
+    ("camera", "azure_kinect"): lambda rig: AzureKinect(rig.camera.azure_kinect),
+    ("camera", "realsense"): lambda rig: RealSense(rig.camera.realsense),
 }
 
 
@@ -278,9 +357,12 @@ def sim_world(rig: RigConfig, *, seed: int) -> SimRig:
     """The simulated world of this rig: its [sim] section, its Stewart geometry, the scan's seed."""
     from dataclasses import replace
 
+    from prospect_flow.kinematics.rotations import Pose
     from prospect_flow.sim import SimRig
 
-    return SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart)
+    pose = rig.camera.pose()
+    return SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart,
+                  camera_pose=Pose(*pose) if pose is not None else None)
 
 
 def open_backend(rig: RigConfig, device: str, *, seed: int) -> Backend:

@@ -26,26 +26,30 @@ from typing import Any
 
 from prospect_flow.errors import ConfigError, RecordingError
 from prospect_flow.rig.config import RigConfig
+from prospect_flow.rig.stored import FORMAT, METADATA_NAME, metadata_for
 from prospect_flow.runtime.config import config_from_mapping, config_to_mapping, read_toml
 from prospect_flow.runtime.node import Node, NodeHost, load_node
 
 __all__ = [
     "FORMAT",
     "METADATA_NAME",
+    "CORE_NODES",
     "DEFAULT_NODES",
+    "DEVICE_NODES",
     "NodeEntry",
     "ScanDocument",
     "ScanSection",
     "default_document",
+    "default_nodes",
     "document_from_recording",
     "load_document",
 ]
 
-FORMAT = 1  # bump when the document's shape changes; recordings carry it
-METADATA_NAME = "prospect.scan"  # the MCAP metadata record holding {"format", "document"}
-DEFAULT_NODES = ("sim", "kinematics", "planner", "calibrator", "annotator", "sequencer")
+CORE_NODES = ("kinematics", "planner", "calibrator", "annotator", "sequencer")
+DEVICE_NODES = ("servo", "tof_lamp", "spectrometer", "arm", "camera")
+DEFAULT_NODES = ("sim", *CORE_NODES)  # every device simulated: one `sim` node holds the world
 LOCAL = "local"
-_RIG_SECTIONS = ("servo", "tof_lamp", "spectrometer", "arm", "stewart", "sim")
+_RIG_SECTIONS = (*DEVICE_NODES, "stewart", "sim")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,9 +81,9 @@ class ScanDocument:
 
     # --- reading ------------------------------------------------------------------------------
     @classmethod
-    def from_mapping(cls, doc: Mapping[str, object], *, default_nodes: Sequence[str] = DEFAULT_NODES) -> ScanDocument:
-        """From a parsed TOML table. Without a `[nodes]` table the default nodes run with their defaults
-        (so a rig file alone is a scan document)."""
+    def from_mapping(cls, doc: Mapping[str, object]) -> ScanDocument:
+        """From a parsed TOML table. Without a `[nodes]` table the default nodes for the rig run with
+        their defaults (`default_nodes`), so a rig file alone is a scan document."""
         if not isinstance(doc, Mapping):
             raise ConfigError(f"scan document: expected a table, got {type(doc).__name__}")
         known = ("scan", "nodes", *_RIG_SECTIONS)
@@ -87,13 +91,13 @@ class ScanDocument:
         if unknown:
             raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(known)})")
         scan = config_from_mapping(ScanSection, doc.get("scan", {}), section="scan")
+        rig = RigConfig.from_mapping({k: v for k, v in doc.items() if k in _RIG_SECTIONS})
         tables = doc.get("nodes")
         if tables is None:
-            tables = {name: {} for name in default_nodes}
+            tables = {name: {} for name in default_nodes(rig)}
         if not isinstance(tables, Mapping):
             raise ConfigError(f"nodes: expected tables [nodes.NAME], got {type(tables).__name__}")
         nodes = tuple(_node_entry(name, table) for name, table in tables.items())
-        rig = RigConfig.from_mapping({k: v for k, v in doc.items() if k in _RIG_SECTIONS})
         return cls(scan, nodes, rig)
 
     @classmethod
@@ -176,7 +180,16 @@ class ScanDocument:
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """What goes into every recording of this scan (MCAP metadata)."""
-        return {METADATA_NAME: {"format": str(FORMAT), "document": self.to_toml()}}
+        return metadata_for(self.to_toml())
+
+
+def default_nodes(rig: RigConfig) -> tuple[str, ...]:
+    """The nodes a rig scans with: one node per hardware device (servo, tof_lamp, spectrometer, arm,
+    camera) on its backend, one `sim` node holding every simulated device on one world, then the core
+    nodes."""
+    hardware = tuple(d for d in DEVICE_NODES if rig.section(d).backend.value != "sim")
+    simulated = len(hardware) < len(DEVICE_NODES)
+    return (*hardware, *(("sim",) if simulated else ()), *CORE_NODES)
 
 
 def _node_entry(name: str, table: object) -> NodeEntry:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 import tomllib
 import types
@@ -38,7 +39,7 @@ def config_from_mapping(cls: type, mapping: Mapping[str, object], *, section: st
     """
     if not isinstance(mapping, Mapping):
         raise ConfigError(f"{section}: expected a table of options, got {type(mapping).__name__}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(mapping) - names)
     if unknown:
@@ -48,6 +49,11 @@ def config_from_mapping(cls: type, mapping: Mapping[str, object], *, section: st
         return cls(**values)
     except ConfigError as e:
         raise ConfigError(f"{section}.{e}") from e
+
+
+@functools.cache
+def _hints(cls: type) -> dict:
+    return typing.get_type_hints(cls)  # evaluates every annotation: once per config class
 
 
 def _coerce(value: object, hint: object, path: str) -> object:

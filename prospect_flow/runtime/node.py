@@ -5,6 +5,7 @@ seeded generator given by the host. The same node code runs over Zenoh, in-proce
 from __future__ import annotations
 
 import dataclasses
+import functools
 import socket
 import zlib
 from collections.abc import Iterable
@@ -42,7 +43,10 @@ class NoParams:
 
 
 class Node:
-    """Subclass, set `name`, `inputs`, `outputs` (catalogued keys) and `Params`, implement on_message."""
+    """Subclass, set `name`, `inputs`, `outputs` (catalogued keys) and `Params`, implement on_message.
+
+    A node may narrow `inputs`/`outputs` in its `__init__` from its configuration (the sim node serves
+    only the devices simulated); the host subscribes to what the instance declares."""
 
     name: ClassVar[str]
     inputs: ClassVar[tuple[str, ...]] = ()
@@ -128,9 +132,11 @@ class NodeHost:
         self._last_seq: dict[tuple[int, str], int] = {}
         self.decode_errors = 0
         self.handler_errors = 0
+        # what the node instance declares (its class's declaration, or narrowed by its config)
+        self.inputs, self.outputs = tuple(self.node.inputs), tuple(self.node.outputs)
         self._subs = [
-            bus.subscribe(pattern, self._on_envelope, urgent=pattern in node_cls.urgent_inputs)
-            for pattern in node_cls.inputs
+            bus.subscribe(pattern, self._on_envelope, urgent=pattern in self.node.urgent_inputs)
+            for pattern in self.inputs
         ]
 
     def _on_envelope(self, env: Envelope) -> None:
@@ -157,7 +163,7 @@ class NodeHost:
             self.handler_errors += 1
             raise
         for topic, out in outputs:
-            if not any(topics.intersects(p, topic) for p in self.node_cls.outputs):
+            if not any(topics.intersects(p, topic) for p in self.outputs):
                 raise ConfigError(f"node {self.node_cls.name} published on undeclared output {topic}")
             self.bus.publish(topic, out)
         self.processed += 1
@@ -168,8 +174,8 @@ class NodeHost:
         msg = pb.NodeInfo(name=self.node_cls.name, seed=self.seed, host=socket.gethostname(), pid=os.getpid())
         msg.header.stamp_ns = stamp_ns
         msg.params.update(params_as_strings(self.params))
-        msg.inputs.extend(self.node_cls.inputs)
-        msg.outputs.extend(self.node_cls.outputs)
+        msg.inputs.extend(self.inputs)
+        msg.outputs.extend(self.outputs)
         return msg
 
     def health(
@@ -200,20 +206,25 @@ class NodeHost:
 ENTRY_POINT_GROUP = "prospect_flow.nodes"
 
 
-def node_names() -> list[str]:
+@functools.cache
+def _registered() -> dict:
+    """name -> entry point, read once per process (scanning the installed distributions costs ~15 ms)."""
     from importlib.metadata import entry_points
 
-    return sorted(ep.name for ep in entry_points(group=ENTRY_POINT_GROUP))
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
+def node_names() -> list[str]:
+    return sorted(_registered())
+
+
+@functools.cache
 def load_node(name: str) -> type[Node]:
     """The node class registered under `name` (entry point group `prospect_flow.nodes`)."""
-    from importlib.metadata import entry_points
-
-    matches = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
-    if not matches:
+    ep = _registered().get(name)
+    if ep is None:
         raise ConfigError(f"unknown node {name!r} (known: {', '.join(node_names()) or 'none installed'})")
-    cls = matches[0].load()
+    cls = ep.load()
     if not (isinstance(cls, type) and issubclass(cls, Node)):
         raise ConfigError(f"entry point {name!r} is not a prospect_flow Node")
     return cls

@@ -33,8 +33,10 @@ class ReprocessResult:
     replaced: Counter = field(default_factory=Counter)
     derived: Counter = field(default_factory=Counter)
 
+    outputs: tuple[str, ...] = ()  # what the reprocessed node instances declared
+
     def derived_patterns(self) -> tuple[str, ...]:
-        return tuple(p for spec in self.nodes for p in spec.cls.outputs)
+        return self.outputs
 
 
 def reprocess(
@@ -53,11 +55,11 @@ def reprocess(
         raise ReplayError("replay --out must differ from the input recording")
     if not specs:
         raise ReplayError("no nodes to reprocess")
-    result = ReprocessResult(dst, list(specs))
-    outputs = result.derived_patterns()
-    inputs = tuple(p for spec in specs for p in spec.cls.inputs)
     bus = InProcessBus()
     hosts = [spec.host(bus) for spec in specs]
+    outputs = tuple(p for h in hosts for p in h.outputs)
+    inputs = tuple(p for h in hosts for p in h.inputs)
+    result = ReprocessResult(dst, list(specs), outputs=outputs)
     collected: list[Envelope] = []
     for p in outputs:
         bus.subscribe(p, collected.append)

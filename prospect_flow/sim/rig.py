@@ -28,8 +28,11 @@ class SimRig:
     bit-identical samples.
     """
 
-    def __init__(self, config: SimRigConfig, *, geometry: StewartGeometry, clock: ManualClock | None = None) -> None:
-        self.world = world = World(config, geometry=geometry, clock=clock)
+    def __init__(
+        self, config: SimRigConfig, *, geometry: StewartGeometry, clock: ManualClock | None = None,
+        camera_pose: Pose | None = None,
+    ) -> None:
+        self.world = world = World(config, geometry=geometry, clock=clock, camera_pose=camera_pose)
         self.servos = SimServoBus(world, config.servo)
         self.tof_lamp = SimToFLampBoard(world, config.tof, world.generator("tof"))
         self.spectrometer = SimSpectrometer(

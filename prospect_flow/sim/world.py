@@ -64,7 +64,12 @@ class World:
     geometry of the platform; time passes only through ``clock``.
     """
 
-    def __init__(self, config: SimRigConfig, *, geometry: StewartGeometry, clock: ManualClock | None = None) -> None:
+    def __init__(
+        self, config: SimRigConfig, *, geometry: StewartGeometry, clock: ManualClock | None = None,
+        camera_pose: Pose | None = None,
+    ) -> None:
+        """`camera_pose`: the depth camera in the world (the rig's camera → arm-base transform); None:
+        looking from ``config.camera.eye_m`` at ``target_m``."""
         if not isinstance(config, SimRigConfig):
             raise ConfigError(f"sim: expected a SimRigConfig, got {type(config).__name__}")
         if not isinstance(geometry, StewartGeometry):
@@ -94,7 +99,8 @@ class World:
         self._commanded = Pose(home_t, home_r)
         self._pose_cache: tuple[tuple, Pose] | None = None
         self._last_pose = self._commanded
-        self._camera_pose = _look_at(config.camera.eye_m, config.camera.target_m or (*config.scene_center_m, 0.03))
+        self._camera_pose = camera_pose if camera_pose is not None else _look_at(
+            config.camera.eye_m, config.camera.target_m or (*config.scene_center_m, 0.03))
 
     def generator(self, stream: str) -> np.random.Generator:
         """The world's one generator for `stream` (a name in STREAMS), derived from the seed."""
