@@ -273,4 +273,8 @@ def test_a_node_that_never_comes_is_named(tmp_path):
 def test_the_example_scan_document_is_the_resolved_default():
     path = __import__("pathlib").Path(__file__).parent.parent / "config" / "scan.example.toml"
     example = load_document(path)
-    assert example.to_toml() == default_document().resolved().to_toml()
+    resolved = default_document().resolved().to_toml()
+    assert example.to_toml() == resolved
+    body = [line for line in path.read_text().splitlines() if not line.startswith("#")]
+    assert body == [line for line in resolved.splitlines() if not line.startswith("#")], \
+        "regenerate: prospect scan --print-config (keep the comment header)"
