@@ -262,12 +262,16 @@ def test_a_node_on_another_host_is_waited_for_with_the_command_to_start_it(tmp_p
 
 def test_a_node_that_never_comes_is_named(tmp_path):
     from prospect_flow.apps import graph
-    from prospect_flow.apps.demo import demo_document
     from prospect_flow.errors import ProspectError
 
-    doc = _with_host(demo_document(samples=2), "calibrator", "rig-pi")
-    with pytest.raises(ProspectError, match="no NodeInfo from calibrator within 3 s"):
-        graph.processes(doc, tmp_path / "demo.mcap", log=lambda s: None, ready_s=3)
+    doc = _with_host(default_document().resolved(), "sim", "rig-pi")
+    with pytest.raises(ProspectError, match="no NodeInfo from sim within 15 s"):
+        graph.processes(doc, tmp_path / "scan.mcap", log=lambda s: None, ready_s=15)
+    with RecordingReader(tmp_path / "scan.mcap") as reader:  # closed cleanly, and nothing was commanded
+        recorded = set(reader.topics)
+    assert topics.NODE_INFO.key_for("sequencer") in recorded
+    assert not recorded & {topics.SERVO_COMMAND.key, topics.ARM_COMMAND.key, topics.LAMP_COMMAND.key,
+                           topics.SCAN_COMMAND.key}
 
 
 def test_the_example_scan_document_is_the_resolved_default():

@@ -188,3 +188,44 @@ def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp
     # requests sent while it was cut off; the sequencer misses the sim's heartbeats, unless Zenoh
     # held them until the link came back)
     assert max(h.gaps for h in health if h.source in ("sequencer", "sim", "kinematics")) > 0
+
+
+def test_a_node_marked_remote_is_waited_for_and_started_by_hand_on_its_host(hosts, tmp_path):
+    """`[nodes.sim] host = "rig"`: the scan on h2 does not start the sim; it names the command, which
+    the test then runs on h3 (the rig host) from the scan's own scan.toml; the scan finishes."""
+    import re
+    import shlex
+
+    from prospect_flow.apps.scan import scan_document
+
+    h1, h2, h3 = hosts
+    doc = scan_document(scene="checker", voxel_m=0.06, camera_scale=0.25)
+    text = doc.to_toml().replace("[nodes.sim]\n", '[nodes.sim]\nhost = "rig"\n', 1)
+    config = tmp_path / "rig-scan.toml"
+    config.write_text(text)
+    out = tmp_path / "remote"
+    with _router(h1):
+        scan = subprocess.Popen(_in(h2, "scan", "--config", str(config), "--out", str(out), "--connect", ROUTER),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        sim = None
+        try:
+            for line in scan.stderr:
+                if "waiting for sim on rig" in line:
+                    break
+            else:
+                pytest.fail(f"the scan never said it waits for the sim: {scan.communicate()}")
+            command = re.search(r"`prospect (.*)`", line).group(1)
+            assert command == f"node sim --config scan.toml --mode client --connect {ROUTER}"
+            sim = subprocess.Popen(_in(h3, *shlex.split(command)), cwd=out, stdin=subprocess.DEVNULL,
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            stdout, stderr = scan.communicate(timeout=300)
+            assert scan.returncode == 0, stderr[-3000:]
+            assert "scan finished" in stdout
+        finally:
+            for p in (scan, sim):
+                if p is not None and p.poll() is None:
+                    p.terminate()
+                    p.wait(20)
+    with RecordingReader(out / "scan.mcap") as r:
+        infos = r.node_infos()
+    assert infos["sim"].host and infos["sim"].pid != infos["sequencer"].pid
