@@ -53,6 +53,7 @@ _OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save", "dir": "DIR"}
 
 
 def cmd_record(args) -> int:
+    import prospect_flow.topics  # noqa: F401  (the catalogue: a foreign sample on a known key gets its schema)
     from prospect_flow.runtime.recording.recorder import RecordConfig
     from prospect_flow.runtime.supervisor import run_recorder, stop_on_signals
 

@@ -5,7 +5,7 @@ geometry a scan document needs, does not import the others (scipy's metrics, the
 model (pinocchio) lives in :mod:`prospect_flow.kinematics.arm`.
 """
 
-import importlib
+from prospect_flow._lazy import lazy_exports
 
 _EXPORTS = {
     "PoseErrorStats": "prospect_flow.kinematics.metrics",
@@ -37,39 +37,6 @@ _EXPORTS = {
     "match_surface": "prospect_flow.kinematics.tof",
 }
 
-__all__ = [
-    "EstimateReason",
-    "LegStatus",
-    "Pose",
-    "PoseBox",
-    "PoseErrorStats",
-    "ServoCalibration",
-    "StewartGeometry",
-    "StewartIK",
-    "StewartUnreachableError",
-    "SurfaceEstimate",
-    "SurfaceEstimateError",
-    "ToFLayout",
-    "VL53L4CDStatus",
-    "estimate_surface",
-    "euler_zyx_to_matrix",
-    "forward_kinematics",
-    "goal_ticks",
-    "inverse_kinematics",
-    "match_surface",
-    "matrix_to_euler_zyx",
-    "neutral_pose",
-    "pose_error_stats",
-    "position_rmse",
-    "quaternion_error",
-    "raise_if_unreachable",
-    "rotation_error",
-    "workspace",
-]
+__all__ = sorted(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)

@@ -37,7 +37,7 @@ the scan's ``[scan].seed``, never from the ``[sim]`` table), one per device, so 
 same calls give bit-identical samples.
 """
 
-import importlib
+from prospect_flow._lazy import lazy_exports
 
 # name -> module, loaded on first use (PEP 562): a scan document reads the [sim] config without
 # building scenes or devices
@@ -66,34 +66,6 @@ _EXPORTS = {
     "arm_frame_to_tool": "prospect_flow.sim.world",
 }
 
-__all__ = [
-    "FLIP",
-    "SCENE_BUILDERS",
-    "ArmSimConfig",
-    "CameraSimConfig",
-    "Footprint",
-    "LampSimConfig",
-    "PartKind",
-    "ProbeCover",
-    "Scene",
-    "ServoSimConfig",
-    "SimArm",
-    "SimDepthCamera",
-    "SimRig",
-    "SimRigConfig",
-    "SimServoBus",
-    "SimSpectrometer",
-    "SimToFLampBoard",
-    "SpectrometerSimConfig",
-    "ToFSimConfig",
-    "World",
-    "arm_frame_to_tool",
-    "build_scene",
-]
+__all__ = sorted(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)

@@ -6,7 +6,7 @@ one), ``ik``, ``fk``, ``reach`` (the workspace). Every function takes the geomet
 ``StewartGeometry.prospect()`` is the published PROSPECT one.
 """
 
-import importlib
+from prospect_flow._lazy import lazy_exports
 
 # name -> submodule; loaded on first use (PEP 562), so the geometry a scan document needs comes
 # without IK/FK and their scipy rotations
@@ -34,33 +34,6 @@ _EXPORTS = {
     "workspace": "prospect_flow.kinematics.stewart.reach",
 }
 
-__all__ = [
-    "N_LEGS",
-    "PROSPECT_DIRECTION",
-    "RAD_PER_TICK",
-    "TICKS_CENTRE",
-    "TICKS_PER_REV",
-    "LegFailure",
-    "LegStatus",
-    "PoseBox",
-    "ServoCalibration",
-    "ServoTable",
-    "StewartGeometry",
-    "StewartIK",
-    "StewartTable",
-    "StewartUnreachableError",
-    "WorkspaceReport",
-    "forward_kinematics",
-    "goal_ticks",
-    "inverse_kinematics",
-    "neutral_pose",
-    "raise_if_unreachable",
-    "workspace",
-]
+__all__ = sorted(_EXPORTS)
+__getattr__ = lazy_exports(__name__, _EXPORTS)
 
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
