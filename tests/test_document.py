@@ -282,3 +282,24 @@ def test_the_example_scan_document_is_the_resolved_default():
     body = [line for line in path.read_text().splitlines() if not line.startswith("#")]
     assert body == [line for line in resolved.splitlines() if not line.startswith("#")], \
         "regenerate: prospect scan --print-config (keep the comment header)"
+
+
+def test_a_node_process_checks_only_its_own_parameters():
+    """`prospect node NAME` reads the document prospect scan checked whole: only NAME's table is
+    checked (and its class imported); the others are written back as they were."""
+    from prospect_flow.rig.document import UncheckedParams
+
+    text = default_document().resolved().to_toml()
+    doc = ScanDocument.from_toml(text, only=["calibrator"])
+    assert isinstance(doc.node("planner").params, UncheckedParams)
+    assert doc.node("calibrator").params.captures == 10
+    assert doc.to_toml() == text and doc.resolved(only=["calibrator"]).to_toml() == text
+    bad = text.replace("[nodes.planner]\n", "[nodes.planner]\nvoxel = 3\n")
+    ScanDocument.from_toml(bad, only=["calibrator"])  # not the calibrator's table: not its process's business
+    with pytest.raises(ConfigError, match="nodes.planner.voxel"):
+        ScanDocument.from_toml(bad)
+    code = ("import sys\nfrom prospect_flow.rig.document import ScanDocument\n"
+            f"ScanDocument.from_toml({text!r}, only=['calibrator'])\n"
+            "print('scipy' in sys.modules, 'prospect_flow.nodes.sequencer' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["False", "False"], out.stderr

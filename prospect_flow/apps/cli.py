@@ -145,10 +145,11 @@ def cmd_node(args) -> int:
     from prospect_flow.rig.document import default_document, load_document
     from prospect_flow.runtime.supervisor import run_node, stop_on_signals
 
-    doc = load_document(args.config) if args.config is not None else default_document()
+    # only this node's parameters are checked (and its class imported): the launcher checked the rest
+    doc = load_document(args.config, only=[args.name]) if args.config is not None else default_document()
     if args.name not in doc.names():
         doc = doc.with_nodes((*doc.names(), args.name))
-    doc = doc.with_overrides({args.name: _key_values(args.set, nested=False)}).resolved()
+    doc = doc.with_overrides({args.name: _key_values(args.set, nested=False)}).resolved(only=[args.name])
     spec, = node_specs(doc, [args.name], seed=args.seed)
     stop = stop_on_signals()
     run_node(spec, zenoh=_zenoh_config(args), stop=stop)

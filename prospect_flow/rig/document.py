@@ -81,7 +81,7 @@ class ScanDocument:
 
     # --- reading ------------------------------------------------------------------------------
     @classmethod
-    def from_mapping(cls, doc: Mapping[str, object]) -> ScanDocument:
+    def from_mapping(cls, doc: Mapping[str, object], *, only: Sequence[str] | None = None) -> ScanDocument:
         """From a parsed TOML table. Without a `[nodes]` table the default nodes for the rig run with
         their defaults (`default_nodes`), so a rig file alone is a scan document."""
         if not isinstance(doc, Mapping):
@@ -97,17 +97,21 @@ class ScanDocument:
             tables = {name: {} for name in default_nodes(rig)}
         if not isinstance(tables, Mapping):
             raise ConfigError(f"nodes: expected tables [nodes.NAME], got {type(tables).__name__}")
-        nodes = tuple(_node_entry(name, table) for name, table in tables.items())
+        nodes = tuple(_node_entry(name, table) if only is None or name in only else _unchecked(name, table)
+                      for name, table in tables.items())
         return cls(scan, nodes, rig)
 
     @classmethod
-    def from_toml(cls, text: str, *, source: str = "scan document") -> ScanDocument:
+    def from_toml(cls, text: str, *, source: str = "scan document", only: Sequence[str] | None = None
+                  ) -> ScanDocument:
+        """`only`: check (and import) just these nodes' parameters, keeping the others' tables as
+        written: a node process reads the document `prospect scan` already checked whole."""
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{source}: not valid TOML: {e}") from e
         try:
-            return cls.from_mapping(doc)
+            return cls.from_mapping(doc, only=only)
         except ConfigError as e:
             raise ConfigError(f"{source}: {e}") from e
 
@@ -116,7 +120,7 @@ class ScanDocument:
         """The resolved document: every key of every section, defaults filled in."""
         out: dict = {"scan": config_to_mapping(self.scan), "nodes": {}}
         for entry in self.nodes:
-            table = config_to_mapping(entry.params)
+            table = _table(entry.params)
             if not entry.local:
                 table["host"] = entry.host
             out["nodes"][entry.name] = table
@@ -129,10 +133,10 @@ class ScanDocument:
         header = f"# prospect scan document, format {FORMAT} (resolved: every key, defaults filled in)\n"
         return header + tomli_w.dumps(self.to_mapping())
 
-    def resolved(self) -> ScanDocument:
+    def resolved(self, *, only: Sequence[str] | None = None) -> ScanDocument:
         """The document as every process will read it: parsed back from its own TOML, so a live
         process, an in-process run and a replay all see the same values, bit for bit."""
-        return ScanDocument.from_toml(self.to_toml(), source="resolved scan document")
+        return ScanDocument.from_toml(self.to_toml(), source="resolved scan document", only=only)
 
     # --- using --------------------------------------------------------------------------------
     @property
@@ -161,7 +165,7 @@ class ScanDocument:
             if not sets:
                 nodes.append(entry)
                 continue
-            table = {**config_to_mapping(entry.params), **{k: _toml_value(v) for k, v in sets.items()}}
+            table = {**_table(entry.params), **{k: _toml_value(v) for k, v in sets.items()}}
             nodes.append(_node_entry(entry.name, {**table, "host": entry.host}))
         unknown = sorted(set(overrides) - set(self.names()))
         if unknown:
@@ -204,6 +208,25 @@ def _node_entry(name: str, table: object) -> NodeEntry:
     return NodeEntry(name, config_from_mapping(cls.Params, values, section=f"nodes.{name}"), host)
 
 
+@dataclass(frozen=True, slots=True)
+class UncheckedParams:
+    """A node's table read but not checked (see ScanDocument.from_toml `only`); written back as read."""
+
+    table: Mapping[str, object]
+
+
+def _unchecked(name: str, table: object) -> NodeEntry:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"nodes.{name}: expected a table of parameters, got {table!r}")
+    values = dict(table)
+    host = values.pop("host", LOCAL)
+    return NodeEntry(name, UncheckedParams(values), host if isinstance(host, str) and host else LOCAL)
+
+
+def _table(params: object) -> dict:
+    return dict(params.table) if isinstance(params, UncheckedParams) else config_to_mapping(params)
+
+
 def _toml_value(raw: str) -> object:
     try:
         return tomllib.loads(f"v = {raw}")["v"]
@@ -211,12 +234,12 @@ def _toml_value(raw: str) -> object:
         return raw  # a bare word: a string
 
 
-def load_document(path: str | Path) -> ScanDocument:
+def load_document(path: str | Path, *, only: Sequence[str] | None = None) -> ScanDocument:
     """Read and check a scan document (or a rig file: the default nodes then run on that rig)."""
     path = Path(path)
     doc = read_toml(path)
     try:
-        return ScanDocument.from_mapping(doc)
+        return ScanDocument.from_mapping(doc, only=only)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from e
 
