@@ -31,5 +31,9 @@ class CameraNode(DeviceNode):
                 raise ConfigError("camera.to_base: required with a hardware or file backend")
             pose = (sim.camera_pose.translation, sim.camera_pose.rotation)
         translation, rotation = pose
-        self.handler = CameraHandler(self.backend.device, self.clock, pose=lambda: (translation, rotation))
+        camera = self.rig.camera
+        colored = {CameraBackend.FILE: camera.file.color, CameraBackend.AZURE_KINECT: camera.azure_kinect.color,
+                   CameraBackend.REALSENSE: camera.realsense.color}.get(camera.backend, False)
+        self.handler = CameraHandler(self.backend.device, self.clock, pose=lambda: (translation, rotation),
+                                     colored=colored)
         return {topics.CAMERA_REQUEST.key: self.handler.on_request}

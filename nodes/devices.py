@@ -219,16 +219,19 @@ class ArmHandler:
 
 
 class CameraHandler:
+    """Depth frames -> PointCloud (camera frame, the camera's pose in the arm base frame as its pose,
+    RGB fields when `colored`: the backend is then a ColoredDepthCamera) + a base -> camera transform."""
+
     def __init__(self, backend: DepthCamera, clock: Clock, *, pose: Callable[[], tuple[np.ndarray, np.ndarray]],
-                 frame_id: str = "base") -> None:
-        self.backend, self.clock, self.pose, self.frame_id = backend, clock, pose, frame_id
+                 frame_id: str = "base", colored: bool = False) -> None:
+        self.backend, self.clock, self.pose, self.frame_id, self.colored = backend, clock, pose, frame_id, colored
 
     def on_request(self, req: pb.CameraRequest) -> list[Reply]:
         from prospect_flow.messages.geometry import frame_transform
 
-        points = self.backend.capture()
+        points, colors = self.backend.capture_colored() if self.colored else (self.backend.capture(), None)
         stamp = self.clock.now_ns()
-        msg = point_cloud(points, stamp_ns=stamp, frame_id=self.frame_id)
+        msg = point_cloud(points, stamp_ns=stamp, frame_id=self.frame_id, colors=colors)
         translation, rotation = self.pose()
         to_pose(translation, rotation, out=msg.pose)  # the camera in the arm base frame: the cloud's origin
         tf = frame_transform(BASE_FRAME, CAMERA_FRAME, translation, rotation, stamp_ns=stamp)

@@ -148,3 +148,35 @@ def test_prospect_plan_gives_one_line_errors(tmp_path, args, message):
     assert out.returncode == 2
     (line,) = out.stderr.strip().splitlines()
     assert message in line
+
+
+def test_a_coloured_cloud_keeps_its_colours_on_the_bus(tmp_path):
+    import open3d as o3d
+
+    from prospect_flow.messages.geometry import cloud_colors
+
+    rng = np.random.default_rng(1)
+    points = rng.uniform(-0.1, 0.1, size=(500, 3))
+    rgb = rng.integers(0, 256, size=(500, 3), dtype=np.uint8)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.colors = o3d.utility.Vector3dVector(rgb / 255.0)
+    assert o3d.io.write_point_cloud(str(tmp_path / "c.ply"), cloud)
+    for color in (True, False):
+        doc = ScanDocument.from_toml(f"[camera]\nbackend = 'file'\nto_base = {IDENTITY}\n[camera.file]\n"
+                                     f"path = '{tmp_path / 'c.ply'}'\ncolor = {str(color).lower()}\n")
+        bus = InProcessBus()
+        got = []
+        bus.subscribe(topics.CAMERA_POINTS.key, lambda env, got=got: got.append(env.decode()))
+        host = doc.host("camera", bus)
+        try:
+            bus.publish(topics.CAMERA_REQUEST.key, pb.CameraRequest(request_id=1))
+            bus.run_until_idle()
+        finally:
+            host.close()
+        (msg,) = got
+        np.testing.assert_allclose(cloud_points(msg), points, atol=1e-9)
+        if color:
+            np.testing.assert_array_equal(cloud_colors(msg), rgb)
+            assert {f.name for f in msg.fields} >= {"red", "green", "blue", "alpha"}
+        else:
+            assert cloud_colors(msg) is None and msg.point_stride == 24

@@ -187,6 +187,7 @@ class FileCameraConfig:
     path: str = ""  # a cloud file, or a directory of them; empty: must be set before the camera opens
     frames: str = "*"  # in a directory: the files matching this pattern, by name, one per capture
     scale_m: float = 1.0  # metres per file unit (a cloud in millimetres: 0.001)
+    color: bool = False  # publish the file's colours with the cloud (an error if it has none)
 
     def __post_init__(self) -> None:
         if not self.frames or "/" in self.frames or "\\" in self.frames:

@@ -18,17 +18,49 @@ def set_stamp(timestamp, stamp_ns: int) -> None:
     timestamp.seconds, timestamp.nanos = divmod(int(stamp_ns), 1_000_000_000)
 
 
-def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str) -> PointCloud:
-    """(N, 3) metres -> foxglove.PointCloud with float64 x, y, z (Foxglove and Rerun render it)."""
+_RGBA = ("red", "green", "blue", "alpha")
+
+
+def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str, colors: np.ndarray | None = None
+                ) -> PointCloud:
+    """(N, 3) metres -> foxglove.PointCloud with float64 x, y, z (Foxglove and Rerun render it), and
+    with `colors` ((N, 3) uint8 RGB) uint8 red, green, blue, alpha fields (Foxglove's separate-field
+    RGBA colour mode)."""
     pts = np.ascontiguousarray(points, dtype="<f8")
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise MessageError(f"point cloud must be (N, 3), got {pts.shape}")
-    msg = PointCloud(frame_id=frame_id, point_stride=24, data=pts.tobytes())
+    if colors is None:
+        data, stride = pts.tobytes(), 24
+    else:
+        rgb = np.asarray(colors)
+        if rgb.shape != pts.shape or rgb.dtype != np.uint8:
+            raise MessageError(f"point colours must be (N, 3) uint8 like the points {pts.shape}, got {rgb.dtype} "
+                               f"{rgb.shape}")
+        packed = np.zeros(len(pts), dtype=[("xyz", "<f8", 3), ("rgba", "u1", 4)])
+        packed["xyz"], packed["rgba"][:, :3], packed["rgba"][:, 3] = pts, rgb, 255
+        data, stride = packed.tobytes(), 28
+    msg = PointCloud(frame_id=frame_id, point_stride=stride, data=data)
     set_stamp(msg.timestamp, stamp_ns)
     msg.pose.orientation.w = 1.0
     for i, name in enumerate("xyz"):
         msg.fields.add(name=name, offset=8 * i, type=PackedElementField.FLOAT64)
+    if colors is not None:
+        for i, name in enumerate(_RGBA):
+            msg.fields.add(name=name, offset=24 + i, type=PackedElementField.UINT8)
     return msg
+
+
+def cloud_colors(msg: PointCloud) -> np.ndarray | None:
+    """The (N, 3) uint8 RGB of a foxglove.PointCloud with uint8 red, green, blue fields, else None."""
+    fields = {f.name: f for f in msg.fields}
+    if not all(name in fields and fields[name].type == PackedElementField.UINT8 for name in _RGBA[:3]):
+        return None
+    n = len(msg.data) // msg.point_stride if msg.point_stride > 0 else 0
+    raw = np.frombuffer(msg.data, dtype=np.uint8)[: n * msg.point_stride].reshape(n, msg.point_stride)
+    offsets = [fields[name].offset for name in _RGBA[:3]]
+    if max(offsets) >= msg.point_stride:
+        raise MessageError("point cloud colour field beyond the point stride")
+    return raw[:, offsets].copy()
 
 
 def cloud_points(msg: PointCloud) -> np.ndarray:

@@ -85,7 +85,9 @@ class _Logger:
         self.log("/world/object", self.rr.Points3D(pts, colors=[UNOBSERVED_RGB], radii=0.0015))
 
     def camera_points(self, msg) -> None:
-        self.log("/world/camera_points", self.rr.Points3D(cloud_points(msg), radii=0.001))
+        from prospect_flow.messages.geometry import cloud_colors
+
+        self.log("/world/camera_points", self.rr.Points3D(cloud_points(msg), colors=cloud_colors(msg), radii=0.001))
 
     def spectral_cloud(self, msg: pb.SpectralCloud) -> None:
         pts = from_ndarray(msg.points)
