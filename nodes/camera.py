@@ -9,7 +9,6 @@ base -> camera FrameTransform for Foxglove.
 from __future__ import annotations
 
 from prospect_flow import topics
-from prospect_flow.errors import ConfigError
 from prospect_flow.nodes.devices import CameraHandler, DeviceNode, Handlers
 from prospect_flow.rig.config import CameraBackend
 
@@ -24,13 +23,10 @@ class CameraNode(DeviceNode):
             # a recorded cloud has no acquisition time of its own: it is "taken" when asked for, so it
             # carries the request's stamp (the node's clock), and a scan on it replays exactly
             self.clock = self.ctx.clock
+        # to_base, or (a sim backend without one: CameraSection requires it off sim) where the world put it
         pose = self.rig.camera.pose()
-        if pose is None:  # a sim backend without [camera].to_base: where its world put the camera
-            sim = self.backend.sim
-            if sim is None:
-                raise ConfigError("camera.to_base: required with a hardware or file backend")
-            pose = (sim.camera_pose.translation, sim.camera_pose.rotation)
-        translation, rotation = pose
+        translation, rotation = pose if pose is not None else (self.backend.sim.camera_pose.translation,
+                                                                 self.backend.sim.camera_pose.rotation)
         camera = self.rig.camera
         colored = {CameraBackend.FILE: camera.file.color, CameraBackend.AZURE_KINECT: camera.azure_kinect.color,
                    CameraBackend.REALSENSE: camera.realsense.color}.get(camera.backend, False)

@@ -31,14 +31,18 @@ class Params:
     realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
 
 
-# device -> (its input topics, its output topics) on the bus
-_DEVICE_TOPICS = {
-    "servo": ((topics.SERVO_COMMAND.key,), (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo"))),
-    "tof_lamp": ((topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key), (topics.LAMP_STATE.key, topics.TOF_RANGES.key)),
-    "spectrometer": ((topics.SPECTRUM_REQUEST.key,), (topics.SPECTRUM_RAW.key,)),
-    "arm": ((topics.ARM_COMMAND.key,), (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key)),
-    "camera": ((topics.CAMERA_REQUEST.key,), (topics.CAMERA_POINTS.key, topics.TF.key)),
+# device -> what it publishes (its inputs are the keys of its handlers)
+_DEVICE_OUTPUTS = {
+    "servo": (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo")),
+    "tof_lamp": (topics.LAMP_STATE.key, topics.TOF_RANGES.key),
+    "spectrometer": (topics.SPECTRUM_RAW.key,),
+    "arm": (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key),
+    "camera": (topics.CAMERA_POINTS.key, topics.TF.key),
 }
+
+
+def _outputs(devices) -> tuple[str, ...]:
+    return (*dict.fromkeys(t for d in devices for t in _DEVICE_OUTPUTS[d]), topics.CLOCK.key)
 
 
 class Sim(Node):
@@ -50,11 +54,7 @@ class Sim(Node):
         topics.SERVO_COMMAND.key, topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key,
         topics.ARM_COMMAND.key, topics.CAMERA_REQUEST.key, topics.ESTOP.key,
     )
-    outputs = (
-        topics.SERVO_STATE.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.CAMERA_POINTS.key, topics.CLOCK.key,
-        topics.NODE_ERROR.key_for("servo"),
-    )
+    outputs = _outputs(_DEVICE_OUTPUTS)  # every device simulated; narrowed to the simulated ones per rig
     Params = Params
 
     def __init__(self, ctx) -> None:
@@ -82,16 +82,14 @@ class Sim(Node):
             "arm": {topics.ARM_COMMAND.key: arm.on_command},
             "camera": {topics.CAMERA_REQUEST.key: camera.on_request},
         }
-        simulated = [d for d in _DEVICE_TOPICS if rig.section(d).backend.value == "sim"]
+        simulated = [d for d in _DEVICE_OUTPUTS if rig.section(d).backend.value == "sim"]
         if not simulated:
             raise ConfigError("nodes.sim: no device of this rig is simulated (every backend is hardware): "
                               "remove the sim node")
         self.handlers = {topics.ESTOP.key: estop.on_estop}
         for device in simulated:
             self.handlers.update(handlers[device])
-        self.inputs = tuple(self.handlers)
-        outs = [t for d in simulated for t in _DEVICE_TOPICS[d][1]]
-        self.outputs = (*dict.fromkeys(outs), topics.CLOCK.key)
+        self.inputs, self.outputs = tuple(self.handlers), _outputs(simulated)
 
     def close(self) -> None:
         self.rig.close()

@@ -58,8 +58,6 @@ def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
     from prospect_flow.kinematics.stewart import inverse_kinematics
     from prospect_flow.rig.document import document_from_recording
 
-    with RecordingReader(path) as reader:
-        geometry = document_from_recording(reader.metadata(), source=str(path)).rig.stewart  # the scan's own
     violations: list[Violation] = []
     looked: dict[str, int] = defaultdict(int)
     index: dict[str, int] = defaultdict(int)
@@ -73,6 +71,7 @@ def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
         violations.append(Violation(rule, topic, index[topic] - 1, stamp, detail))
 
     with RecordingReader(path) as reader:
+        geometry = document_from_recording(reader.metadata(), source=str(path)).rig.stewart  # the scan's own
         for rec in reader.messages(["prospect/**"]):
             env = rec.envelope
             index[env.topic] += 1

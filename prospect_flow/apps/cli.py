@@ -59,12 +59,11 @@ def cmd_record(args) -> int:
 
     if args.out.exists() and not args.force:
         raise ConfigError(f"{args.out} exists; pass --force to overwrite it")
-    metadata = ()
+    metadata = {}
     if args.document is not None:  # the scan's resolved document, written first into the recording
         from prospect_flow.rig.stored import metadata_for, read_document_text
 
-        record = metadata_for(read_document_text(args.document))
-        metadata = tuple((name, tuple(sorted(d.items()))) for name, d in record.items())
+        metadata = metadata_for(read_document_text(args.document))
     config = RecordConfig(args.out, patterns=tuple(args.topics or ["prospect/**"]), excludes=tuple(args.exclude),
                           fsync=args.fsync, metadata=metadata)
     stop = stop_on_signals()

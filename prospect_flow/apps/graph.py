@@ -27,15 +27,10 @@ def node_specs(doc: ScanDocument, names: Sequence[str] | None = None, *, seed: i
     return [NodeSpec(load_node(n), run_seed, doc.node(n).params, doc) for n in (names or doc.names())]
 
 
-def record_config(doc: ScanDocument, recording: Path) -> RecordConfig:
-    metadata = tuple((name, tuple(sorted(data.items()))) for name, data in doc.metadata().items())
-    return RecordConfig(recording, metadata=metadata)
-
-
 def in_process(doc: ScanDocument, recording: Path) -> InProcessGroup:
     """Recorder and every node of `doc` on one deterministic in-process bus."""
     doc = doc.resolved()
-    return InProcessGroup(record_config(doc, recording), node_specs(doc))
+    return InProcessGroup(RecordConfig(recording, metadata=doc.metadata()), node_specs(doc))
 
 
 def write_document(doc: ScanDocument, directory: Path) -> Path:
@@ -86,6 +81,6 @@ def reprocess_recording(
     if missing:
         raise ConfigError(f"--nodes {','.join(missing)}: not in the recording's scan "
                           f"(nodes: {', '.join(doc.names())})")
-    doc = doc.with_overrides(overrides or {}).resolved() if overrides else doc
+    doc = doc.with_overrides(overrides).resolved() if overrides else doc
     specs = node_specs(doc, names, seed=seed)
     return Reprocessed(reprocess(src, dst, specs, metadata=doc.metadata()), doc)

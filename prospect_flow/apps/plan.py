@@ -17,6 +17,7 @@ from pathlib import Path
 from prospect_flow import topics
 from prospect_flow.errors import PlanningError, ProspectError
 from prospect_flow.messages import pb
+from prospect_flow.messages.geometry import cloud_points
 from prospect_flow.rig.config import CameraBackend
 from prospect_flow.rig.document import ScanDocument
 from prospect_flow.runtime.bus.base import Envelope
@@ -73,8 +74,6 @@ def plan_cloud(doc: ScanDocument, out: Path, *, view: bool = True) -> PlanResult
         for env in collected:
             writer.write(env, env.stamp_ns)
     plan = by_topic[topics.PLAN.key].decode()
-    from prospect_flow.messages.geometry import cloud_points
-
     points = len(cloud_points(by_topic[topics.CAMERA_POINTS.key].decode()))
     object_points = len(cloud_points(by_topic[topics.OBJECT_CLOUD.key].decode()))
     dropped = Counter(pb.DropReason.Name(v.drop) for v in plan.viewpoints if not v.feasible)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from prospect_flow.errors import MessageError
@@ -23,10 +24,7 @@ class RecordConfig:
     flush_interval_s: float = 0.25  # bounds what a SIGKILL loses
     fsync: bool = False
     health_period_s: float = 1.0
-    metadata: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = ()  # written first (e.g. the scan document)
-
-    def metadata_dict(self) -> dict[str, dict[str, str]]:
-        return {name: dict(items) for name, items in self.metadata}
+    metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)  # written first (the scan document)
 
 
 class Recorder:
@@ -39,7 +37,7 @@ class Recorder:
         self.bus = bus
         self.config = config
         self.writer = McapWriter(config.path, flush_interval_s=config.flush_interval_s, fsync=config.fsync,
-                                 metadata=config.metadata_dict())
+                                 metadata=config.metadata)
         self.received = 0
         self.sources: Counter[int] = Counter()
         self._last_log = 0

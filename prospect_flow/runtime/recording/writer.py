@@ -7,6 +7,7 @@ import os
 import sys
 import time
 from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 
 from google.protobuf.message import Message
@@ -51,7 +52,7 @@ class McapWriter:
         chunk_size: int = 4 * 1024 * 1024,
         flush_interval_s: float | None = 0.25,
         fsync: bool = False,
-        metadata: dict[str, dict[str, str]] | None = None,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
     ) -> None:
         self.path = Path(path)
         if self.path.is_dir():
