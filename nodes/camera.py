@@ -25,8 +25,11 @@ class CameraNode(DeviceNode):
             self.clock = self.ctx.clock
         # to_base, or (a sim backend without one: CameraSection requires it off sim) where the world put it
         pose = self.rig.camera.pose()
-        translation, rotation = pose if pose is not None else (self.backend.sim.camera_pose.translation,
-                                                                 self.backend.sim.camera_pose.rotation)
+        if pose is None:
+            world = self.backend.sim
+            pose = self.backend.camera_pose() if world is None else (world.camera_pose.translation,
+                                                                      world.camera_pose.rotation)
+        translation, rotation = pose
         camera = self.rig.camera
         colored = {CameraBackend.FILE: camera.file.color, CameraBackend.AZURE_KINECT: camera.azure_kinect.color,
                    CameraBackend.REALSENSE: camera.realsense.color}.get(camera.backend, False)

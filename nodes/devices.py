@@ -174,6 +174,12 @@ class SpectrometerHandler:
         return out
 
 
+# what is put in front of the fiber for each kind of capture (the sim's and the emulated operator's hands)
+REFERENCE_COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
+
+# what is put in front of the fiber for each kind of capture (the sim's and the emulated operator's hands)
+REFERENCE_COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
+
 BASE_FRAME, TOOL_FRAME, PLATFORM_FRAME, CAMERA_FRAME = "base", "tool", "platform", "camera"
 
 

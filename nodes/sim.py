@@ -14,6 +14,7 @@ from prospect_flow import topics
 from prospect_flow.errors import ConfigError
 from prospect_flow.messages import pb
 from prospect_flow.nodes.devices import (
+    REFERENCE_COVERS,
     ArmHandler,
     CameraHandler,
     EStop,
@@ -22,8 +23,6 @@ from prospect_flow.nodes.devices import (
     ToFLampHandler,
 )
 from prospect_flow.runtime.node import Node
-
-_COVERS = {pb.SPECTRUM_DARK: "dark", pb.SPECTRUM_WHITE: "white", pb.SPECTRUM_SAMPLE: None}
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,14 +62,18 @@ class Sim(Node):
         from prospect_flow.rig.document import node_document
 
         rig = node_document(ctx).rig  # the world is [sim]; the platform is [stewart]; the seed is the scan's
+        if rig.emulator.enabled:
+            raise ConfigError("nodes.sim: this rig is emulated ([emulator]): the emulator holds the world and "
+                              "each device node serves its device; remove the sim node")
         self.rig = sim_world(rig, seed=ctx.seed)
         clock, estop = self.rig.clock, EStop()
         self.estop = estop
         servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,
                               settle=self.rig.wait_until_settled)
         lamps = ToFLampHandler(self.rig.tof_lamp, clock, estop, warmup_s=rig.tof_lamp.lamp_warmup_s, wait=self.rig.wait)
+        covers = REFERENCE_COVERS
         spectrometer = SpectrometerHandler(self.rig.spectrometer, clock,
-                                           place_reference=lambda kind: self.rig.place_reference(_COVERS[kind]))
+                                           place_reference=lambda kind: self.rig.place_reference(covers[kind]))
         arm = ArmHandler(self.rig.arm, clock, estop)
         camera = CameraHandler(self.rig.camera, clock, pose=lambda: (self.rig.camera_pose.translation,
                                                                      self.rig.camera_pose.rotation))

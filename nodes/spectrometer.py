@@ -10,7 +10,7 @@ they are requested (on the hardware the operator caps the fiber or shows the Spe
 from __future__ import annotations
 
 from prospect_flow import topics
-from prospect_flow.nodes.devices import DeviceNode, Handlers, SpectrometerHandler
+from prospect_flow.nodes.devices import REFERENCE_COVERS, DeviceNode, Handlers, SpectrometerHandler
 
 
 class SpectrometerNode(DeviceNode):
@@ -19,5 +19,7 @@ class SpectrometerNode(DeviceNode):
     outputs = (topics.SPECTRUM_RAW.key, topics.NODE_ERROR.key_for("spectrometer"))
 
     def bind(self) -> Handlers:
-        self.handler = SpectrometerHandler(self.backend.device, self.clock)
+        operator = self.backend.place_reference  # an emulated rig's operator; on hardware, a person
+        place = (lambda kind: operator(REFERENCE_COVERS[kind])) if operator is not None else None
+        self.handler = SpectrometerHandler(self.backend.device, self.clock, place_reference=place)
         return {topics.SPECTRUM_REQUEST.key: self.handler.on_request}

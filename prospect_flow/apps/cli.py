@@ -310,7 +310,7 @@ def cmd_scan(args) -> int:
     for reason, n in sorted(res.reasons.items()):
         print(f"  {n:>4} x {reason}")
     print(f"coverage: planned {res.coverage_planned:.3f}, observed {res.observed_fraction:.3f} of the object cloud")
-    print(f"time: {res.sim_duration_s:.1f} s simulated in {res.wall_s:.1f} s wall")
+    print(f"time: {res.sim_duration_s:.1f} s on the rig's clock in {res.wall_s:.1f} s wall")
     print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
     if res.crashed:
         print(f"processes that died during the scan: {', '.join(res.crashed)}")

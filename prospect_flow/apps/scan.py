@@ -3,9 +3,10 @@ the summary, then the Rerun view."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +30,7 @@ class ScanResult:
     reasons: dict[str, int] = field(default_factory=dict)
     coverage_planned: float = 0.0
     observed_fraction: float = 0.0
-    sim_duration_s: float = 0.0
+    sim_duration_s: float = 0.0  # the scan on the rig's clock: simulated time, or wall time on (emulated) hardware
     wall_s: float = 0.0
     finished: bool = False
     crashed: list[str] = field(default_factory=list)
@@ -116,28 +117,9 @@ def run_scan(
             ended.set()
 
     start = pb.ScanCommand(action=pb.SCAN_START, source="prospect scan")
-    if in_process:
-        with graph.in_process(doc, recording) as group:
-            group.bus.subscribe(topics.SCAN_PROGRESS.key, on_event)
-            group.bus.publish(topics.SCAN_COMMAND.key, start)
-            group.pump()
-    else:
-        with graph.processes(doc, recording, log=log, connect=connect, prefixes=prefixes,
-                             zenoh_config=zenoh_config) as group:
-            group.bus.subscribe(topics.SCAN_PROGRESS.key, on_event)
-            group.bus.publish(topics.SCAN_COMMAND.key, start)
-            deadline = time.monotonic() + timeout_s
-            while not ended.wait(0.2):
-                group.pump()
-                if time.monotonic() > deadline:
-                    raise ProspectError(f"the scan did not finish within {timeout_s:g} s")
-            # the annotator answers the scan's end with the (partial) 4D cloud, or says why there is none
-            answers = (topics.SPECTRAL_CLOUD.key, topics.NODE_ERROR.key_for("annotator"))
-            while not any(group.counts().get(k, 0) for k in answers) and time.monotonic() < deadline:
-                group.pump()
-                time.sleep(0.05)
-            group.pump()
-            result.crashed = sorted(group.names[p] for p in group.reported)
+    with emulated(doc, log=log):
+        result.crashed = _drive(doc, recording, start, ended, on_event, in_process=in_process, log=log,
+                                connect=connect, prefixes=prefixes, zenoh_config=zenoh_config, timeout_s=timeout_s)
     if not ended.is_set():
         raise ProspectError("the scan ended without a SCAN_FINISHED or SCAN_ABORTED progress message")
     result.wall_s = time.monotonic() - wall0
@@ -150,13 +132,54 @@ def run_scan(
     return result
 
 
+@contextlib.contextmanager
+def emulated(doc: ScanDocument, *, log=print) -> Iterator[None]:
+    """The rig's hardware emulators around the scan when the document has an [emulator] section (HIL)."""
+    if not doc.rig.emulator.enabled:
+        yield
+        return
+    from prospect_flow.sim.emulated import EmulatedRig
+
+    with EmulatedRig(doc.rig, seed=doc.seed) as rig:
+        log("emulated rig up: " + ", ".join(f"{device} on {port}" for device, port in rig.ports.items()))
+        yield
+
+
+def _drive(doc: ScanDocument, recording: Path, start: pb.ScanCommand, ended: threading.Event, on_event, *,
+           in_process: bool, log, connect, prefixes, zenoh_config, timeout_s: float) -> list[str]:
+    """Start the nodes, send SCAN_START, wait for the end (and the 4D cloud); the nodes that crashed."""
+    if in_process:
+        with graph.in_process(doc, recording) as group:
+            group.bus.subscribe(topics.SCAN_PROGRESS.key, on_event)
+            group.bus.publish(topics.SCAN_COMMAND.key, start)
+            group.pump()
+        return []
+    with graph.processes(doc, recording, log=log, connect=connect, prefixes=prefixes,
+                         zenoh_config=zenoh_config) as group:
+        group.bus.subscribe(topics.SCAN_PROGRESS.key, on_event)
+        group.bus.publish(topics.SCAN_COMMAND.key, start)
+        deadline = time.monotonic() + timeout_s
+        while not ended.wait(0.2):
+            group.pump()
+            if time.monotonic() > deadline:
+                raise ProspectError(f"the scan did not finish within {timeout_s:g} s")
+        # the annotator answers the scan's end with the (partial) 4D cloud, or says why there is none
+        answers = (topics.SPECTRAL_CLOUD.key, topics.NODE_ERROR.key_for("annotator"))
+        while not any(group.counts().get(k, 0) for k in answers) and time.monotonic() < deadline:
+            group.pump()
+            time.sleep(0.05)
+        group.pump()
+        return sorted(group.names[p] for p in group.reported)
+
+
 def _summarize(recording: Path, result: ScanResult, reader_cls) -> None:
     from collections import Counter
 
     from prospect_flow.messages import from_ndarray
 
     reasons: Counter[str] = Counter()
-    first = last = None
+    first = last = None  # the sim clock's span; a rig without a sim node: the scan progress stamps' (rig clock)
+    progress: list[int] = []
     with reader_cls(recording) as reader:
         for rec in reader.messages([topics.SCAN_PROGRESS.key, topics.PLAN.key, topics.SPECTRAL_CLOUD.key,
                                     topics.CLOCK.key]):
@@ -166,6 +189,9 @@ def _summarize(recording: Path, result: ScanResult, reader_cls) -> None:
                 last = env.stamp_ns
                 continue
             msg = env.decode()
+            if env.topic == topics.SCAN_PROGRESS.key:
+                if env.stamp_ns > 0:  # before its first input the sequencer has no time yet
+                    progress.append(env.stamp_ns)
             if env.topic == topics.PLAN.key:
                 result.coverage_planned = msg.coverage
                 result.planned = sum(1 for v in msg.viewpoints if v.feasible)
@@ -181,4 +207,6 @@ def _summarize(recording: Path, result: ScanResult, reader_cls) -> None:
                 result.skipped += 1
                 reasons[f"sequencer: {pb.SkipReason.Name(msg.skip)}"] += 1
     result.reasons = dict(reasons)
+    if first is None and progress:
+        first, last = min(progress), max(progress)
     result.sim_duration_s = (last - first) / 1e9 if first is not None else 0.0

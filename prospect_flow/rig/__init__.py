@@ -8,6 +8,7 @@ _EXPORTS = {name: "prospect_flow.rig.config" for name in (
     "ArmBackend",
     "ArmSection",
     "Backend",
+    "EmulatorSection",
     "RigConfig",
     "ServoBackend",
     "ServoSection",

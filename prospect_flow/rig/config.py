@@ -15,6 +15,7 @@ dataclass of each hardware driver as a sub-table, defined, defaulted and checked
     [arm.ur]                     URConfig (drivers/ur.py)
     [camera]                     CameraSection: backend, to_base (the camera -> arm base transform)
     [camera.file]                FileCameraConfig (drivers/cameras.py), likewise azure_kinect, realsense
+    [emulator]                   EmulatorSection: emulate the rig's hardware on the [sim] world (HIL)
 
 ``[stewart]`` is the platform geometry and servo calibration: its ``[stewart.servos]`` tick window is
 the one IK checks against and the one the servo driver is given (it is no ``[servo.dynamixel]`` key).
@@ -60,10 +61,12 @@ from prospect_flow.kinematics.stewart import N_LEGS, StewartGeometry
 from prospect_flow.sim.config import SimRigConfig
 
 if TYPE_CHECKING:
+    from prospect_flow.drivers.emulators.remote import EmulatorClient
     from prospect_flow.sim import SimRig
 
 __all__ = [
     "DEVICES",
+    "EmulatorSection",
     "ArmBackend",
     "ArmSection",
     "Backend",
@@ -234,6 +237,23 @@ def check_rigid(matrix: object, name: str, *, tolerance: float = 1e-6) -> np.nda
     return m
 
 
+@dataclass(frozen=True, slots=True)
+class EmulatorSection:
+    """Hardware-in-the-loop (config/rig.emulated.toml): with ``socket`` set, the rig's hardware is
+    emulated on one simulated world ([sim], the scan's seed) by prospect_flow.sim.emulated, and every
+    device node runs its real driver against it: the servo chain and the QtPy board on pseudo-terminals
+    linked at their drivers' ``port``, seabreeze and ur_rtde stand-ins (and every ``sim`` device) on
+    the local Unix socket ``socket``. ``prospect scan`` starts the emulator itself; ``prospect emulate``
+    runs it alone. ``wire_log``: a JSON line per goal set and lamp switch the emulators received."""
+
+    socket: str = ""
+    wire_log: str = ""
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.socket)
+
+
 DeviceSection = ServoSection | ToFLampSection | SpectrometerSection | ArmSection | CameraSection
 
 # rig config section == device node name -> its section type
@@ -257,7 +277,19 @@ class RigConfig:
     camera: CameraSection = field(default_factory=CameraSection)
     stewart: StewartGeometry = field(default_factory=StewartGeometry.prospect)
     sim: SimRigConfig = field(default_factory=SimRigConfig)
+    emulator: EmulatorSection = field(default_factory=EmulatorSection)
     path: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.emulator.enabled:
+            return
+        if self.camera.backend not in (CameraBackend.SIM, CameraBackend.FILE):
+            raise ConfigError(f"camera.backend: {self.camera.backend.value!r} cannot be emulated (an emulated rig "
+                              "takes its cloud from 'sim' or 'file')")
+        if self.spectrometer.backend is SpectrometerBackend.IBSEN_PEBBLE:
+            raise ConfigError("spectrometer.backend: 'ibsen_pebble' cannot be emulated (use 'seabreeze' or 'sim')")
+        if self.arm.backend is ArmBackend.UR and self.arm.ur.tcp_offset is not None:
+            raise ConfigError("arm.ur.tcp_offset: the emulated arm's TCP is the Stewart base; leave it unset")
 
     @classmethod
     def from_mapping(cls, doc: Mapping[str, object], *, path: str = "") -> RigConfig:
@@ -266,7 +298,7 @@ class RigConfig:
 
         if not isinstance(doc, Mapping):
             raise ConfigError(f"rig config: expected a table, got {type(doc).__name__}")
-        known = (*DEVICES, "stewart", "sim")
+        known = (*DEVICES, "stewart", "sim", "emulator")
         unknown = sorted(set(doc) - set(known))
         if unknown:
             raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(known)})")
@@ -277,6 +309,8 @@ class RigConfig:
             values["stewart"] = StewartGeometry.from_mapping(doc)
         if "sim" in doc:
             values["sim"] = SimRigConfig.from_mapping(doc["sim"], section="sim")  # type: ignore[arg-type]
+        if "emulator" in doc:
+            values["emulator"] = config_from_mapping(EmulatorSection, doc["emulator"], section="emulator")
         return cls(**values, path=path)  # type: ignore[arg-type]
 
     def to_mapping(self) -> dict:
@@ -286,6 +320,8 @@ class RigConfig:
         out = {name: config_to_mapping(getattr(self, name)) for name in DEVICES}
         out["stewart"] = self.stewart.to_mapping()
         out["sim"] = self.sim.to_mapping()
+        if self.emulator.enabled:
+            out["emulator"] = config_to_mapping(self.emulator)
         return out
 
     def section(self, device: str) -> DeviceSection:
@@ -312,14 +348,24 @@ def load_rig(path: str | Path) -> RigConfig:
 @dataclass(frozen=True, slots=True, eq=False)
 class Backend(Generic[T]):
     """An opened device backend, a context manager: ``device`` implements the device's protocol
-    (drivers/protocols.py); ``sim`` is the simulated world behind a ``sim`` backend (None on hardware)."""
+    (drivers/protocols.py); ``sim`` is the simulated world behind a ``sim`` backend (None on hardware,
+    and on an emulated rig, whose world is the emulator's). On an emulated rig ``place_reference``
+    has the emulator's operator cap the fiber ("dark") or show the white tile ("white"; None: clear it),
+    ``camera_pose`` gives the emulated sim camera's pose, and ``client`` is the emulator connection."""
 
     device: T
     sim: SimRig | None = None
+    place_reference: Callable[[str | None], None] | None = None
+    camera_pose: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    client: EmulatorClient | None = None
 
     def close(self) -> None:
         """Leave the device safe (torque off, lamps off, arm stopped) and release it; idempotent."""
-        self.device.close()  # type: ignore[attr-defined]
+        try:
+            self.device.close()  # type: ignore[attr-defined]
+        finally:
+            if self.client is not None:
+                self.client.close()
 
     def __enter__(self) -> Self:
         return self
@@ -327,7 +373,11 @@ class Backend(Generic[T]):
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.device.__exit__(exc_type, exc, tb)  # type: ignore[attr-defined]
+        try:
+            self.device.__exit__(exc_type, exc, tb)  # type: ignore[attr-defined]
+        finally:
+            if self.client is not None:
+                self.client.close()
 
 
 _SIM_DEVICES = {"servo": "servos", "tof_lamp": "tof_lamp", "spectrometer": "spectrometer", "arm": "arm",
@@ -372,10 +422,42 @@ def open_backend(rig: RigConfig, device: str, *, seed: int) -> Backend:
     hardware backends raise DriverError (or MissingSDKError naming the extra to install) when the
     device cannot be opened."""
     backend = rig.section(device).backend.value
+    if rig.emulator.enabled:
+        return _emulated(rig, device, backend)
     if backend != "sim":
         return Backend(_HARDWARE[device, backend](rig))
     world = sim_world(rig, seed=seed)
     return Backend(getattr(world, _SIM_DEVICES[device]), world)
+
+
+def _emulated(rig: RigConfig, device: str, backend: str) -> Backend:
+    """`device` on an emulated rig: its real driver against the emulator (serial devices on their
+    ptys, the others through the API socket), or the emulator world's own device for ``sim``."""
+    from prospect_flow.drivers.emulators.remote import EmulatorClient, RemoteObject, rtde_interfaces, seabreeze_api
+
+    if (device, backend) in (("servo", "dynamixel"), ("tof_lamp", "qtpy"), ("camera", "file")):
+        return Backend(_HARDWARE[device, backend](rig))  # the emulator serves their ports
+    client = EmulatorClient(rig.emulator.socket)
+    try:
+        operator = RemoteObject(client, "operator")
+        extras: dict[str, object] = {"client": client}
+        if device == "spectrometer":
+            extras["place_reference"] = operator.place_reference
+        if backend == "sim":
+            device_obj: object = RemoteObject(client, device)
+            if device == "camera":
+                extras["camera_pose"] = device_obj.pose  # type: ignore[attr-defined]
+        elif backend == "seabreeze":
+            device_obj = SeabreezeSpectrometer(rig.spectrometer.seabreeze, api=seabreeze_api(client))  # type: ignore[arg-type]
+        elif backend == "ur":
+            control, receive = rtde_interfaces(client)
+            device_obj = URArm(rig.arm.ur, control=control, receive=receive)  # type: ignore[arg-type]
+        else:  # pragma: no cover - RigConfig refuses the rest
+            raise ConfigError(f"{device}.backend: {backend!r} cannot be emulated")
+        return Backend(device_obj, **extras)  # type: ignore[arg-type]
+    except BaseException:
+        client.close()
+        raise
 
 
 def section_keys(device: str) -> tuple[str, ...]:

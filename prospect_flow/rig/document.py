@@ -7,6 +7,7 @@
                                 each device's backend and settings (prospect_flow.rig.config)
     [stewart]                   the platform geometry and servo calibration
     [sim]                       the simulated world behind every `sim` backend
+    [emulator]                  hardware-in-the-loop: the rig's hardware emulated on that world
 
 `prospect scan` builds everything from it (the built-in default: the simulated boulder), writes the
 resolved document — every key, defaults filled in — beside the recording and into it (MCAP metadata
@@ -49,7 +50,7 @@ CORE_NODES = ("kinematics", "planner", "calibrator", "annotator", "sequencer")
 DEVICE_NODES = ("servo", "tof_lamp", "spectrometer", "arm", "camera")
 DEFAULT_NODES = ("sim", *CORE_NODES)  # every device simulated: one `sim` node holds the world
 LOCAL = "local"
-_RIG_SECTIONS = (*DEVICE_NODES, "stewart", "sim")
+_RIG_SECTIONS = (*DEVICE_NODES, "stewart", "sim", "emulator")
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,6 +192,8 @@ def default_nodes(rig: RigConfig) -> tuple[str, ...]:
     """The nodes a rig scans with: one node per hardware device (servo, tof_lamp, spectrometer, arm,
     camera) on its backend, one `sim` node holding every simulated device on one world, then the core
     nodes."""
+    if rig.emulator.enabled:  # the emulator holds the one world: each device, simulated or not, is its own node
+        return (*DEVICE_NODES, *CORE_NODES)
     hardware = tuple(d for d in DEVICE_NODES if rig.section(d).backend.value != "sim")
     simulated = len(hardware) < len(DEVICE_NODES)
     return (*hardware, *(("sim",) if simulated else ()), *CORE_NODES)

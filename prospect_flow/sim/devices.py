@@ -8,6 +8,7 @@ own generator, so calls to one device never change another's samples.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from prospect_flow.sim.spectra import detector_efficiency, planck_relative, wave
 from prospect_flow.sim.world import ProbeCover, World
 
 __all__ = [
+    "ArmMove",
     "Footprint",
     "SimArm",
     "SimDepthCamera",
@@ -380,6 +382,15 @@ class SimSpectrometer(_Device):
 # --- arm --------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, slots=True)
+class ArmMove:
+    """A planned arm move: the tool pose it ends at (world), the joints there (6,) rad, its duration."""
+
+    pose: Pose
+    joints_rad: np.ndarray
+    duration_ns: int
+
+
 class SimArm(_Device):
     """Arm: moves the tool frame (the Stewart base) with UR3 reachability, move time and repeatability."""
 
@@ -392,6 +403,13 @@ class SimArm(_Device):
         self.stops = 0
 
     def move_tool(self, translation: np.ndarray, rotation: np.ndarray) -> None:
+        move = self.plan_move(translation, rotation)
+        self._world.clock.advance_by(move.duration_ns)
+        self._world.place_tool(move.pose, move.joints_rad)
+
+    def plan_move(self, translation: np.ndarray, rotation: np.ndarray) -> ArmMove:
+        """The move `move_tool` makes (where the tool ends up, repeatability included, and how long it
+        takes), without making it: UnreachablePoseError if the arm cannot get there."""
         self._check_open()
         t = np.asarray(translation, dtype=float)
         try:
@@ -414,8 +432,7 @@ class SimArm(_Device):
         seconds = max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi) + c.settle_s
         noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
         noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
-        world.clock.advance_by(round(seconds * NS_PER_S))
-        world.place_tool(Pose(t + noise_t, rotvec_to_matrix(noise_r) @ r), result.q)
+        return ArmMove(Pose(t + noise_t, rotvec_to_matrix(noise_r) @ r), result.q, round(seconds * NS_PER_S))
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         self._check_open()

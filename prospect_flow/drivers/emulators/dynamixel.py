@@ -124,6 +124,7 @@ class Servo:
     table: bytearray = field(default_factory=lambda: bytearray(_DEFAULTS))
     online: bool = True
     reboots: int = 0
+    ideal: bool = True  # the shaft is at the goal at once; False: a physics model sets Present Position
 
     def __post_init__(self) -> None:
         self.table[Reg.ID.address] = self.servo_id
@@ -182,7 +183,7 @@ class Servo:
             # Torque stays off until a reboot clears the hardware error.
             staged[Reg.TORQUE_ENABLE.address] = 0
         self.table[:] = staged
-        if self.torque:
+        if self.torque and self.ideal:
             # Ideal servo: the shaft reaches the goal at once (tests set present positions explicitly).
             self.set(Reg.PRESENT_POSITION, self.get(Reg.GOAL_POSITION))
         return PacketError.NONE
@@ -259,8 +260,21 @@ class ServoChainEmulator(PtyEmulator):
             for packet in decode_stream(self._buffer):
                 self.packets.append(packet)
                 if not self._stalled:
-                    self.write(b"".join(self._send(s) for s in self._handle(packet)))
+                    if packet.crc_ok:
+                        self.before_packet(packet)
+                    replies = self._handle(packet)
+                    if packet.crc_ok:
+                        self.after_packet(packet)
+                    self.write(b"".join(self._send(s) for s in replies))
                 self.mark_handled()
+
+    # --- physics hooks (subclasses: prospect_flow.sim.emulated) ------------------------------------
+
+    def before_packet(self, packet: Packet) -> None:
+        """Called (under the lock) before a well-formed packet is handled: e.g. refresh Present Position."""
+
+    def after_packet(self, packet: Packet) -> None:
+        """Called (under the lock) after a well-formed packet was applied: e.g. start the move to new goals."""
 
     def _send(self, status: bytes) -> bytes:
         if self._corrupt_next:

@@ -46,6 +46,12 @@ class PtyEmulator:
         self._master, self._slave = master, slave
         self._device_path = os.ttyname(slave)
         if self._link is not None:
+            if self._link.exists() and not self._link.is_symlink():
+                os.close(master)
+                os.close(slave)
+                raise FileExistsError(f"{self.name}: {self._link} exists and is not an emulator's link (a real "
+                                      "device?): not replacing it; point the port at a free path")
+            self._link.parent.mkdir(parents=True, exist_ok=True)
             tmp = self._link.with_name(self._link.name + ".new")
             tmp.unlink(missing_ok=True)
             tmp.symlink_to(self._device_path)

@@ -123,6 +123,16 @@ class QtPyBoardEmulator(PtyEmulator):
         if on != self.lamps_on:
             self.lamp_history.append(on)
         self.lamps_on = on
+        self.on_lamps(on)
+
+    # --- physics hooks (subclasses: prospect_flow.sim.emulated) ------------------------------------
+
+    def measure(self) -> tuple[list[int], list[int]]:
+        """One RANGE: distance (mm) and status per sensor; here the values set by ``set_ranges``."""
+        return self.distance_mm, self.status
+
+    def on_lamps(self, on: bool) -> None:
+        """The lamp MOSFET was switched (boot, command, USB link lost)."""
 
     def _hello(self, tag: str | None) -> Hello:
         return Hello(tag, BOARD_NAME, self.proto, self.firmware, tuple(self.present), self.lamps_on)
@@ -156,8 +166,9 @@ class QtPyBoardEmulator(PtyEmulator):
             return self._hello(tag).payload()
         if verb == "RANGE":
             self.seq += 1
-            mm = tuple(d if p else None for d, p in zip(self.distance_mm, self.present, strict=True))
-            st = tuple(s if p else None for s, p in zip(self.status, self.present, strict=True))
+            distance_mm, status = self.measure()
+            mm = tuple(d if p else None for d, p in zip(distance_mm, self.present, strict=True))
+            st = tuple(s if p else None for s, p in zip(status, self.present, strict=True))
             return Ranges(tag, self.seq, mm, st, self.lamps_on).payload()
         return BoardError(tag, "unknown-command", f"not a command: {line[:40]}").payload()
 
