@@ -8,11 +8,17 @@ clock: every device call advances it, and the node publishes it after every repl
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+
+import numpy as np
 
 from prospect_flow import topics
 from prospect_flow.errors import ConfigError
+from prospect_flow.kinematics.rotations import Pose
+from prospect_flow.kinematics.stewart import N_LEGS
 from prospect_flow.messages import pb
+from prospect_flow.messages.geometry import from_pose
 from prospect_flow.nodes.devices import (
     REFERENCE_COVERS,
     ArmHandler,
@@ -22,6 +28,7 @@ from prospect_flow.nodes.devices import (
     SpectrometerHandler,
     ToFLampHandler,
 )
+from prospect_flow.runtime.clock import ManualClock
 from prospect_flow.runtime.node import Node
 
 
@@ -46,7 +53,10 @@ def _outputs(devices) -> tuple[str, ...]:
 
 class Sim(Node):
     """Every device of the document whose backend is `sim`, on one world; the other devices run as
-    their own nodes (servo, tof_lamp, ...), so the inputs and outputs are those of the simulated ones."""
+    their own nodes (servo, tof_lamp, ...), so the inputs and outputs are those of the simulated ones.
+    On such a mixed rig the world follows the hardware: it runs on the wall clock, and the servos and
+    the tool stand where the hardware's ServoState and ArmState say (the sim spectrometer then sees
+    what the real servos point it at)."""
 
     name = "sim"
     inputs = (
@@ -65,7 +75,10 @@ class Sim(Node):
         if rig.emulator.enabled:
             raise ConfigError("nodes.sim: this rig is emulated ([emulator]): the emulator holds the world and "
                               "each device node serves its device; remove the sim node")
-        self.rig = sim_world(rig, seed=ctx.seed)
+        simulated = [d for d in _DEVICE_OUTPUTS if rig.section(d).backend.value == "sim"]
+        # a mixed rig: the world runs on the wall clock, as the hardware does, and follows its measured state
+        self.mixed = len(simulated) < len(_DEVICE_OUTPUTS)
+        self.rig = sim_world(rig, seed=ctx.seed, clock=ManualClock(time.time_ns()) if self.mixed else None)
         clock, estop = self.rig.clock, EStop()
         self.estop = estop
         servos = ServoHandler(self.rig.servos, clock, estop, to_angles=self.rig.geometry.servos.to_angles,
@@ -85,19 +98,38 @@ class Sim(Node):
             "arm": {topics.ARM_COMMAND.key: arm.on_command},
             "camera": {topics.CAMERA_REQUEST.key: camera.on_request},
         }
-        simulated = [d for d in _DEVICE_OUTPUTS if rig.section(d).backend.value == "sim"]
         if not simulated:
             raise ConfigError("nodes.sim: no device of this rig is simulated (every backend is hardware): "
                               "remove the sim node")
         self.handlers = {topics.ESTOP.key: estop.on_estop}
         for device in simulated:
             self.handlers.update(handlers[device])
-        self.inputs, self.outputs = tuple(self.handlers), _outputs(simulated)
+        self.following = {}  # what the hardware measured: the world's servos and tool stand there too
+        if "servo" not in simulated:
+            self.following[topics.SERVO_STATE.key] = self._follow_servos
+        if "arm" not in simulated:
+            self.following[topics.ARM_STATE.key] = self._follow_arm
+        self.inputs, self.outputs = (*self.handlers, *self.following), _outputs(simulated)
 
     def close(self) -> None:
         self.rig.close()
 
+    def _follow_servos(self, state: pb.ServoState) -> None:
+        if len(state.present_rad) == N_LEGS:
+            self.rig.world.follow_servos(np.asarray(state.present_rad))
+
+    def _follow_arm(self, state: pb.ArmState) -> None:
+        if state.HasField("pose"):
+            translation, rotation = from_pose(state.pose)
+            self.rig.world.place_tool(Pose(translation, rotation), self.rig.world.arm_joints_rad)
+
     def on_message(self, topic, msg):
+        if self.mixed:
+            self.rig.clock.advance_to(time.time_ns())
+        follow = self.following.get(topic)
+        if follow is not None:
+            follow(msg)
+            return []
         out = self.handlers[topic](msg)
         now = self.rig.clock.now_ns()
         if self.params.realtime > 0:
@@ -107,8 +139,6 @@ class Sim(Node):
     def _pace(self, sim_now_ns: int) -> None:
         """Hold the reply until wall time catches up with sim time / realtime (wall pacing only: no
         effect on any sample, so a paced run records the same data as an unpaced one)."""
-        import time
-
         if self._origin is None:
             self._origin = (time.monotonic(), sim_now_ns)
         wall0, sim0 = self._origin

@@ -165,3 +165,36 @@ def test_one_line_errors(tmp_path):
     config = emulated_rig(tmp_path)
     with EmulatedRig(config, seed=0), pytest.raises(ConfigError, match="another emulated rig is serving"):
         EmulatedRig(emulated_rig(tmp_path / "b", emulator={"socket": config.emulator.socket}), seed=0)
+
+
+def test_a_mixed_rigs_sim_world_follows_the_real_servos_and_arm():
+    """Real servos and arm, simulated spectrometer: the sim node's world stands where the hardware's
+    ServoState and ArmState say, on the wall clock, so the simulated spectra see what the real rig does."""
+    from prospect_flow import topics
+    from prospect_flow.messages import pb, set_repeated
+    from prospect_flow.messages.geometry import to_pose
+    from prospect_flow.rig.document import ScanDocument
+    from prospect_flow.runtime.bus import InProcessBus
+
+    doc = ScanDocument.from_toml("[servo]\nbackend = 'dynamixel'\n[arm]\nbackend = 'ur'\n[arm.ur]\nhost = 'ur'\n")
+    assert doc.names()[:3] == ("servo", "arm", "sim")
+    bus = InProcessBus()
+    host = doc.host("sim", bus)
+    try:
+        assert {topics.SERVO_STATE.key, topics.ARM_STATE.key} <= set(host.inputs)
+        assert topics.SERVO_COMMAND.key not in host.inputs and topics.SPECTRUM_REQUEST.key in host.inputs
+        world = host.node.rig.world
+        assert abs(world.clock.now_ns() - time.time_ns()) < 60 * 10**9  # the hardware's clock, not 0
+        angles = np.array([0.05, -0.05, 0.04, -0.04, 0.03, -0.03])
+        state = pb.ServoState(command_id=1)
+        set_repeated(state.present_rad, angles)
+        arm = pb.ArmState(command_id=1, reached=True)
+        tool = world.tool_pose()
+        to_pose(tool.translation + [0.0, 0.01, -0.02], tool.rotation, out=arm.pose)
+        bus.publish(topics.SERVO_STATE.key, state)
+        bus.publish(topics.ARM_STATE.key, arm)
+        bus.run_until_idle()
+        assert np.allclose(world.servo_angles(), angles)
+        assert np.allclose(world.tool_pose().translation, tool.translation + [0.0, 0.01, -0.02])
+    finally:
+        host.close()

@@ -229,3 +229,48 @@ def test_a_node_marked_remote_is_waited_for_and_started_by_hand_on_its_host(host
     with RecordingReader(out / "scan.mcap") as r:
         infos = r.node_infos()
     assert infos["sim"].host and infos["sim"].pid != infos["sequencer"].pid
+
+
+def test_the_emulated_rigs_servo_and_tof_nodes_run_on_the_rig_host(hosts, tmp_path):
+    """config/rig.emulated.toml with `[nodes.servo]` and `[nodes.tof_lamp]` on host "rig": the scan on h2
+    (which holds the emulated hardware) waits for both, the test starts them on h3 from the commands it
+    printed, their drivers open the emulator's ports from there, and the boulder scan finishes."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    h1, h2, h3 = hosts
+    shipped = Path(__file__).resolve().parent.parent / "config" / "rig.emulated.toml"
+    text = shipped.read_text().replace("/tmp/prospect-emulated", str(tmp_path / "dev"))
+    text += '\n[nodes.servo]\nhost = "rig"\n\n[nodes.tof_lamp]\nhost = "rig"\n'
+    for name in ("spectrometer", "arm", "camera", "kinematics", "planner", "calibrator", "annotator", "sequencer"):
+        text += f"\n[nodes.{name}]\n"
+    config = tmp_path / "rig.toml"
+    config.write_text(text)
+    out = tmp_path / "hil"
+    started = []
+    with _router(h1):
+        scan = subprocess.Popen(_in(h2, "scan", "--config", str(config), "--out", str(out), "--connect", ROUTER),
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+        try:
+            waiting = {}
+            for line in scan.stderr:
+                if match := re.search(r"waiting for (\w+) on rig: start it there with `prospect (.*)`", line):
+                    waiting[match.group(1)] = match.group(2)
+                if len(waiting) == 2:
+                    break
+            assert set(waiting) == {"servo", "tof_lamp"}, scan.communicate()
+            for command in waiting.values():
+                started.append(subprocess.Popen(_in(h3, *shlex.split(command)), cwd=out, stdin=subprocess.DEVNULL,
+                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            stdout, stderr = scan.communicate(timeout=400)
+            assert scan.returncode == 0, stderr[-3000:]
+            assert "scan finished: 36 viewpoints planned, 36 done, 0 skipped" in stdout
+        finally:
+            for p in (scan, *started):
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(20)
+    with RecordingReader(out / "scan.mcap") as r:
+        infos = r.node_infos()
+    assert infos["servo"].pid != infos["sequencer"].pid and infos["tof_lamp"].host == infos["servo"].host

@@ -279,6 +279,25 @@ class _Progress:
         self.bar.stop()
 
 
+def cmd_emulate(args) -> int:
+    """The emulated hardware of a rig with an [emulator] section, alone (prospect scan starts its own)."""
+    from prospect_flow.rig.document import load_document
+    from prospect_flow.runtime.supervisor import stop_on_signals
+    from prospect_flow.sim.emulated import EmulatedRig
+
+    doc = load_document(args.config)
+    if not doc.rig.emulator.enabled:
+        raise ConfigError(f"{args.config}: no [emulator] section with a socket: nothing to emulate "
+                          "(see config/rig.emulated.toml)")
+    stop = stop_on_signals()
+    seed = doc.seed if args.seed is None else args.seed
+    with EmulatedRig(doc.rig, seed=seed) as rig:
+        ports = ", ".join(f"{device} on {port}" for device, port in rig.ports.items())
+        print(f"emulated rig up (seed {seed}): {ports}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        stop.wait()
+    return 0
+
+
 def cmd_scan(args) -> int:
     from prospect_flow.apps.scan import run_scan, scan_document
     from prospect_flow.rig.document import load_document
@@ -383,6 +402,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
     s.add_argument("--zenoh-config", type=Path, metavar="FILE", help="with --connect: a Zenoh config for every process")
     s.set_defaults(func=cmd_scan)
+
+    em = sub.add_parser("emulate", help="run a rig's emulated hardware (HIL: config/rig.emulated.toml)")
+    em.add_argument("--config", "--rig", type=Path, required=True, metavar="RIG.toml", dest="config",
+                    help="a scan document or rig file with an [emulator] section")
+    em.add_argument("--seed", type=int, help="the world's seed (default: the document's scan.seed)")
+    em.set_defaults(func=cmd_emulate)
 
     pl = sub.add_parser("plan", help="plan viewpoints (Algorithm 1) on a point cloud file, no robot needed")
     pl.add_argument("cloud", type=Path, metavar="CLOUD", help="PLY, PCD, XYZ or NPZ (metres, camera frame)")

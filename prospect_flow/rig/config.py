@@ -62,6 +62,7 @@ from prospect_flow.sim.config import SimRigConfig
 
 if TYPE_CHECKING:
     from prospect_flow.drivers.emulators.remote import EmulatorClient
+    from prospect_flow.runtime.clock import ManualClock
     from prospect_flow.sim import SimRig
 
 __all__ = [
@@ -403,15 +404,16 @@ _HARDWARE: Mapping[tuple[str, str], Callable[[RigConfig], object]] = {
 }
 
 
-def sim_world(rig: RigConfig, *, seed: int) -> SimRig:
-    """The simulated world of this rig: its [sim] section, its Stewart geometry, the scan's seed."""
+def sim_world(rig: RigConfig, *, seed: int, clock: ManualClock | None = None) -> SimRig:
+    """The simulated world of this rig: its [sim] section, its Stewart geometry, the scan's seed
+    (`clock`: the world's clock, default one from 0 ns)."""
     from dataclasses import replace
 
     from prospect_flow.kinematics.rotations import Pose
     from prospect_flow.sim import SimRig
 
     pose = rig.camera.pose()
-    return SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart,
+    return SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart, clock=clock,
                   camera_pose=Pose(*pose) if pose is not None else None)
 
 

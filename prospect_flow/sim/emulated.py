@@ -33,7 +33,6 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import replace
 from multiprocessing.connection import Client, Connection, Listener
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -47,10 +46,10 @@ from prospect_flow.drivers.xl330 import Instruction, Reg, Register
 from prospect_flow.errors import ConfigError, DriverError, UnreachablePoseError
 from prospect_flow.kinematics.rotations import Pose, matrix_to_rotvec, rotvec_to_matrix
 from prospect_flow.runtime.clock import NS_PER_S, ManualClock
-from prospect_flow.sim.rig import SimRig
 
 if TYPE_CHECKING:
     from prospect_flow.rig.config import RigConfig
+    from prospect_flow.sim import SimRig
     from prospect_flow.sim.devices import ArmMove
 
 __all__ = ["EmulatedRig"]
@@ -65,9 +64,9 @@ class EmulatedRig:
         em = rig.emulator
         if not em.socket:
             raise ConfigError("emulator.socket: required to emulate a rig (a path for its local API socket)")
-        pose = rig.camera.pose()
-        self.sim = SimRig(replace(rig.sim, seed=int(seed)), geometry=rig.stewart,
-                          clock=ManualClock(time.time_ns()), camera_pose=Pose(*pose) if pose is not None else None)
+        from prospect_flow.rig.config import sim_world
+
+        self.sim = sim_world(rig, seed=seed, clock=ManualClock(time.time_ns()))  # the world on the wall clock
         self._lock = threading.RLock()
         self._log: IO[str] | None = None
         self._closers: list[Callable[[], None]] = []

@@ -66,6 +66,12 @@ class ServoModel:
         self.start, self.final, self.t0_ns = now, np.where(move, target, now), int(t_ns)
         self.version += 1
 
+    def hold(self, angles: np.ndarray, t_ns: int) -> None:
+        """The servos stand at `angles` (6,) rad from t_ns on (a measured state replaces the model's)."""
+        a = np.asarray(angles, dtype=float)
+        self.start, self.final, self.t0_ns = a.copy(), a.copy(), int(t_ns)
+        self.version += 1
+
     def freeze(self, servo: int, t_ns: int) -> None:
         """Servo index `servo` (0-based) stops where it is; the others carry on (same path, same rate)."""
         now = self.angles(t_ns)

@@ -151,6 +151,14 @@ class World:
         self._commanded = commanded if commanded is not None else self._commanded
         self._pose_cache = None
 
+    def follow_servos(self, angles: np.ndarray) -> None:
+        """Real servos drive this world (a mixed rig): they now stand at `angles` (6,) rad, measured."""
+        a = np.asarray(angles, dtype=float)
+        if a.shape != (N_LEGS,) or not np.all(np.isfinite(a)):
+            raise ConfigError(f"follow_servos: expected {N_LEGS} finite angles (rad), got {a.tolist()}")
+        self._servo_model.hold(a, self.clock.now_ns())
+        self._pose_cache = None
+
     def inject_servo_fault(self, servo_id: int, error_bits: int) -> None:
         """Raise a Hardware Error Status on one servo (id 1..6): its torque goes off and it holds still."""
         if servo_id not in range(1, N_LEGS + 1) or error_bits <= 0:
