@@ -214,7 +214,10 @@ class ArmHandler:
             state.error = f"e-stop ({self.estop.reason})"
         else:
             try:
-                self.backend.move_tool(*from_pose(cmd.target))
+                if cmd.waypoints:  # the planner's checked path: via poses, then the target
+                    self.backend.move_path([*(from_pose(w) for w in cmd.waypoints), from_pose(cmd.target)])
+                else:
+                    self.backend.move_tool(*from_pose(cmd.target))
                 state.reached = True
             except (DriverError, KinematicsError) as e:
                 state.error = str(e)

@@ -364,6 +364,7 @@ class Sequencer(Node):
         cmd = pb.ArmCommand(command_id=self._id())
         cmd.header.CopyFrom(header)
         cmd.target.CopyFrom(vp.arm_pose)
+        cmd.waypoints.extend(vp.approach)  # the planner's checked path from the previous viewpoint
         (_, arm), = yield Step([(topics.ARM_COMMAND.key, cmd)],
                                lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
                                what="the arm", depends_on=(topics.ARM_STATE.key,))

@@ -32,8 +32,12 @@ class StubControl:
         self._left = 0
         self._target: list[float] | None = None
 
-    def moveL(self, pose, speed, acceleration, asynchronous):  # noqa: N802
-        self.calls.append(("moveL", list(pose), speed, acceleration, asynchronous))
+    def moveL(self, pose, *args):  # noqa: N802
+        if isinstance(pose[0], list):  # the path form: moveL(path, asynchronous)
+            self.calls.append(("moveL path", [list(p) for p in pose], *args))
+            pose = pose[-1][:6]
+        else:
+            self.calls.append(("moveL", list(pose), *args))
         if self.move_raises:
             raise self.move_raises
         self._left, self._target = self.polls, list(pose)
@@ -230,7 +234,8 @@ def test_limits_are_validated(options):
 
 
 def test_config_is_constructible_from_defaults():
-    assert URConfig() == URConfig("", 0.05, 0.3, 1.2, None, 1e-3, 0.01, 0.008, 60.0)  # host "": the rig requires one
+    # host "": the rig requires one
+    assert URConfig() == URConfig("", 0.05, 0.3, 1.2, None, 1e-3, 0.01, 0.008, 0.005, 60.0)
 
 
 def test_missing_ur_rtde_names_the_extra(monkeypatch):
@@ -246,3 +251,21 @@ def test_closed_arm_refuses_motion(rtde):
     arm.close()
     with pytest.raises(DriverError, match="is closed"):
         arm.move_tool(np.zeros(3), np.eye(3))
+
+
+def test_move_path_is_one_blended_movel_through_checked_poses(rtde):
+    control, receive = rtde
+    arm = make_arm(rtde, blend_m=0.01)
+    r = np.eye(3)
+    poses = [(np.array([0.3, 0.0, 0.30]), r), (np.array([0.3, 0.1, 0.30]), r), (np.array([0.3, 0.1, 0.20]), r)]
+    arm.move_path(poses)
+    (name, path, asynchronous), = [c for c in control.calls if c[0].startswith("moveL")]
+    assert name == "moveL path" and asynchronous is True
+    assert [p[:3] for p in path] == [[0.3, 0.0, 0.3], [0.3, 0.1, 0.3], [0.3, 0.1, 0.2]]
+    assert [p[8] for p in path] == [0.01, 0.01, 0.0]  # blended through the via poses, stopping at the last
+    assert np.allclose(receive.getActualTCPPose()[:3], [0.3, 0.1, 0.2])
+    control.calls.clear()
+    control.ik = False
+    with pytest.raises(UnreachablePoseError):
+        arm.move_path(poses)
+    assert not [c for c in control.calls if c[0].startswith("moveL")]  # nothing moved

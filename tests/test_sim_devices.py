@@ -213,6 +213,22 @@ def test_arm_contract():
     rig.arm.stop()
 
 
+def test_the_arm_moves_along_a_path_and_spends_its_time():
+    rig = rig_for()
+    t0, r0 = rig.arm.tool_pose()
+    up, over = t0 + [0.0, 0.0, 0.05], t0 + [0.05, 0.0, 0.05]
+    c = rig.config.arm
+    start = rig.clock.now_ns()
+    rig.arm.move_path([(up, r0), (over, r0), (t0 + [0.05, 0.0, 0.0], r0)])
+    assert np.linalg.norm(rig.arm.tool_pose()[0] - (t0 + [0.05, 0.0, 0.0])) < 1e-4
+    spent = (rig.clock.now_ns() - start) / SECOND
+    assert spent == pytest.approx(3 * 0.05 / c.speed_m_s + c.settle_s, rel=0.05)  # three legs, one settle
+    here, clock = rig.arm.tool_pose()[0], rig.clock.now_ns()
+    with pytest.raises(UnreachablePoseError):  # an unreachable via pose: nothing moves
+        rig.arm.move_path([(np.array([1.5, 0.0, 0.2]), r0), (t0, r0)])
+    assert np.array_equal(rig.arm.tool_pose()[0], here) and rig.clock.now_ns() == clock
+
+
 def test_depth_camera_contract():
     rig = rig_for("boulder")
     t0 = rig.clock.now_ns()

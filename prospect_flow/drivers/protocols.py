@@ -9,6 +9,7 @@ never return None.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -89,6 +90,11 @@ class Arm(Protocol):
     def move_tool(self, translation: np.ndarray, rotation: np.ndarray) -> None:
         """Move the tool frame to (translation (3,) m, rotation (3, 3)) and return when there;
         UnreachablePoseError if the pose cannot be reached (nothing is moved)."""
+
+    def move_path(self, poses: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Move the tool frame through `poses` (translation, rotation) in order, without stopping at the
+        via poses, and return at the last; UnreachablePoseError if any pose cannot be reached (nothing is
+        moved)."""
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The measured tool pose (translation (3,), rotation (3, 3))."""

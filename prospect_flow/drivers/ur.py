@@ -39,7 +39,9 @@ class ArmStoppedError(DriverError):
 class RTDEControl(Protocol):
     """``rtde_control.RTDEControlInterface``."""
 
-    def moveL(self, pose: list[float], speed: float, acceleration: float, asynchronous: bool) -> bool: ...  # noqa: N802
+    # moveL(pose, speed, acceleration, asynchronous), or the path form moveL(path, asynchronous) with
+    # path entries [x, y, z, rx, ry, rz, speed, acceleration, blend]
+    def moveL(self, pose: list, *args: float | bool) -> bool: ...  # noqa: N802
     def stopL(self, a: float, asynchronous: bool) -> None: ...  # noqa: N802
     def getAsyncOperationProgress(self) -> int: ...  # noqa: N802
     def isPoseWithinSafetyLimits(self, pose: list[float]) -> bool: ...  # noqa: N802
@@ -74,6 +76,7 @@ class URConfig:
     position_tolerance_m: float = 1e-3  # arrival check
     rotation_tolerance_rad: float = 0.01
     poll_s: float = 0.008  # one RTDE cycle at 125 Hz
+    blend_m: float = 0.005  # blend radius through a path's via poses (capped at half the shorter segment)
     move_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -85,6 +88,8 @@ class URConfig:
                 raise ConfigError(f"{name}: expected 0 < value <= {hi}, got {v!r}")
         if self.tcp_offset is not None and (len(self.tcp_offset) != 6 or not all(map(math.isfinite, self.tcp_offset))):
             raise ConfigError(f"tcp_offset: expected 6 finite numbers [x, y, z, rx, ry, rz], got {self.tcp_offset}")
+        if not (isinstance(self.blend_m, int | float) and 0 <= self.blend_m <= 0.1):
+            raise ConfigError(f"blend_m: expected 0 <= value <= 0.1 m, got {self.blend_m!r}")
         for name in ("position_tolerance_m", "rotation_tolerance_rad", "poll_s", "move_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
@@ -136,17 +141,32 @@ class URArm(Device):
     @requires_open
     def move_tool(self, translation: np.ndarray, rotation: np.ndarray) -> None:
         """Move the tool frame to (translation (3,) m, rotation (3, 3)) with moveL; returns when there."""
-        pose = _ur_pose(translation, rotation)
-        if not self._call("isPoseWithinSafetyLimits", lambda: self._control.isPoseWithinSafetyLimits(pose)):
-            raise UnreachablePoseError(f"tool pose {_fmt(pose)} is outside the controller's safety limits")
-        if not self._call("inverse kinematics", lambda: self._control.getInverseKinematicsHasSolution(pose)):
-            raise UnreachablePoseError(f"tool pose {_fmt(pose)} has no inverse kinematics solution on the arm")
+        self.move_path([(translation, rotation)])
+
+    @requires_open
+    def move_path(self, poses: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Move the tool frame through `poses` in order with one moveL path (blended through the via poses
+        by `blend_m`, stopping at the last); every pose is checked against the safety limits and IK first."""
+        if len(poses) == 0:
+            raise DriverError(f"{self._name}: move_path needs at least one pose")
+        path = [_ur_pose(t, r) for t, r in poses]
+        for pose in path:
+            if not self._call("isPoseWithinSafetyLimits", lambda p=pose: self._control.isPoseWithinSafetyLimits(p)):
+                raise UnreachablePoseError(f"tool pose {_fmt(pose)} is outside the controller's safety limits")
+            if not self._call("inverse kinematics", lambda p=pose: self._control.getInverseKinematicsHasSolution(p)):
+                raise UnreachablePoseError(f"tool pose {_fmt(pose)} has no inverse kinematics solution on the arm")
         self._check_not_stopped()
         c = self.config
+        pose = path[-1]
         with self._moving:
             self._stop_requested.clear()
             try:
-                started = self._control.moveL(pose, c.speed_m_s, c.acceleration_m_s2, True)
+                if len(path) == 1:
+                    started = self._control.moveL(pose, c.speed_m_s, c.acceleration_m_s2, True)
+                else:  # ur_rtde's path form: [x, y, z, rx, ry, rz, speed, acceleration, blend] per pose
+                    blends = [*(min(c.blend_m, _half_segment(path, k)) for k in range(len(path) - 1)), 0.0]
+                    started = self._control.moveL([[*p, c.speed_m_s, c.acceleration_m_s2, b]
+                                                   for p, b in zip(path, blends, strict=True)], True)
                 if not started:
                     raise ArmStoppedError(f"{self._name}: the controller refused moveL to {_fmt(pose)}")
                 self._wait(pose)
@@ -261,6 +281,15 @@ class URArm(Device):
             self._stopl()
         except DriverError as e:
             log.error("%s", e)
+
+
+def _half_segment(path: list[list[float]], k: int) -> float:
+    """Half the shorter segment at via pose k: the largest blend radius the controller accepts there."""
+    here = np.asarray(path[k][:3])
+    before = np.asarray(path[k - 1][:3]) if k > 0 else here
+    after = np.asarray(path[k + 1][:3])
+    lengths = [float(np.linalg.norm(here - before)), float(np.linalg.norm(after - here))]
+    return 0.5 * min(x for x in lengths if x > 0) if any(x > 0 for x in lengths) else 0.0
 
 
 def _fmt(pose: Sequence[float]) -> str:

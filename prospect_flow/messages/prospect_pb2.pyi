@@ -301,14 +301,16 @@ class CameraRequest(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., request_id: _Optional[int] = ...) -> None: ...
 
 class ArmCommand(_message.Message):
-    __slots__ = ("header", "command_id", "target")
+    __slots__ = ("header", "command_id", "target", "waypoints")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     COMMAND_ID_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
+    WAYPOINTS_FIELD_NUMBER: _ClassVar[int]
     header: Header
     command_id: int
     target: _Pose_pb2.Pose
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., target: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ...) -> None: ...
+    waypoints: _containers.RepeatedCompositeFieldContainer[_Pose_pb2.Pose]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., command_id: _Optional[int] = ..., target: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., waypoints: _Optional[_Iterable[_Union[_Pose_pb2.Pose, _Mapping]]] = ...) -> None: ...
 
 class ArmState(_message.Message):
     __slots__ = ("header", "command_id", "pose", "reached", "error")
@@ -387,7 +389,7 @@ class CalibratedSpectrum(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., reflectance: _Optional[_Iterable[float]] = ..., wavelengths_nm: _Optional[_Iterable[float]] = ..., integration_time_us: _Optional[int] = ..., dark_id: _Optional[str] = ..., white_id: _Optional[str] = ...) -> None: ...
 
 class Viewpoint(_message.Message):
-    __slots__ = ("header", "index", "surface_point", "normal", "probe_pose", "arm_pose", "stewart_pose", "feasible", "detail", "drop")
+    __slots__ = ("header", "index", "surface_point", "normal", "probe_pose", "arm_pose", "stewart_pose", "feasible", "detail", "drop", "approach")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     INDEX_FIELD_NUMBER: _ClassVar[int]
     SURFACE_POINT_FIELD_NUMBER: _ClassVar[int]
@@ -398,6 +400,7 @@ class Viewpoint(_message.Message):
     FEASIBLE_FIELD_NUMBER: _ClassVar[int]
     DETAIL_FIELD_NUMBER: _ClassVar[int]
     DROP_FIELD_NUMBER: _ClassVar[int]
+    APPROACH_FIELD_NUMBER: _ClassVar[int]
     header: Header
     index: int
     surface_point: _Point3_pb2.Point3
@@ -408,7 +411,8 @@ class Viewpoint(_message.Message):
     feasible: bool
     detail: str
     drop: DropReason
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., detail: _Optional[str] = ..., drop: _Optional[_Union[DropReason, str]] = ...) -> None: ...
+    approach: _containers.RepeatedCompositeFieldContainer[_Pose_pb2.Pose]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., detail: _Optional[str] = ..., drop: _Optional[_Union[DropReason, str]] = ..., approach: _Optional[_Iterable[_Union[_Pose_pb2.Pose, _Mapping]]] = ...) -> None: ...
 
 class ViewpointPlan(_message.Message):
     __slots__ = ("header", "mode", "voxel_m", "scan_distance_m", "viewpoints", "coverage")

@@ -403,13 +403,40 @@ class SimArm(_Device):
         self.stops = 0
 
     def move_tool(self, translation: np.ndarray, rotation: np.ndarray) -> None:
-        move = self.plan_move(translation, rotation)
+        self.move_path([(translation, rotation)])
+
+    def move_path(self, poses) -> None:
+        move = self.plan_path(poses)
         self._world.clock.advance_by(move.duration_ns)
         self._world.place_tool(move.pose, move.joints_rad)
 
     def plan_move(self, translation: np.ndarray, rotation: np.ndarray) -> ArmMove:
         """The move `move_tool` makes (where the tool ends up, repeatability included, and how long it
         takes), without making it: UnreachablePoseError if the arm cannot get there."""
+        return self.plan_path([(translation, rotation)])
+
+    def plan_path(self, poses) -> ArmMove:
+        """The move through `poses` (translation, rotation) in order: every pose reachable (else
+        UnreachablePoseError, nothing moved), each segment taking the time a move takes, the via poses
+        passed without settling; where the tool ends up (repeatability included) and when."""
+        if len(poses) == 0:
+            raise DriverError("move_path needs at least one pose")
+        world, c = self._world, self._config
+        q, current = world.arm_joints_rad, world.tool_pose()
+        seconds = c.settle_s
+        for translation, rotation in poses:
+            t, r, result = self._solve(translation, rotation, q)
+            distance = float(np.linalg.norm(t - current.translation))
+            turn = float(np.linalg.norm(matrix_to_rotvec(r @ current.rotation.T)))
+            joints = float(np.max(np.abs(result.q - q)))
+            seconds += max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi)
+            q, current = result.q, Pose(t, r)
+        noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
+        noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
+        return ArmMove(Pose(current.translation + noise_t, rotvec_to_matrix(noise_r) @ current.rotation), q,
+                       round(seconds * NS_PER_S))
+
+    def _solve(self, translation, rotation, q0: np.ndarray):
         self._check_open()
         t = np.asarray(translation, dtype=float)
         try:
@@ -418,21 +445,12 @@ class SimArm(_Device):
             raise DriverError(f"move_tool: {e}") from e
         if t.shape != (3,) or r.shape != (3, 3) or not np.all(np.isfinite(t)):
             raise DriverError(f"move_tool takes translation (3,) m and rotation (3, 3), got {t.shape}, {r.shape}")
-        world, c = self._world, self._config
-        q = world.arm_joints_rad
-        result = world.arm_model.inverse(t, r, q0=q)
+        result = self._world.arm_model.inverse(t, r, q0=q0)
         if not result.success:
             raise UnreachablePoseError(
                 f"arm pose unreachable (tool at {np.round(t, 4).tolist()} m): {result.reason}; nothing moved"
             )
-        current = world.tool_pose()
-        distance = float(np.linalg.norm(t - current.translation))
-        turn = float(np.linalg.norm(matrix_to_rotvec(r @ current.rotation.T)))
-        joints = float(np.max(np.abs(result.q - q)))
-        seconds = max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi) + c.settle_s
-        noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
-        noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
-        return ArmMove(Pose(t + noise_t, rotvec_to_matrix(noise_r) @ r), result.q, round(seconds * NS_PER_S))
+        return t, r, result
 
     def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
         self._check_open()

@@ -308,11 +308,14 @@ class RTDEControlOnWorld:
         self._motion: tuple[int, Pose, np.ndarray, ArmMove] | None = None  # start ns, start pose, joints, move
         self.protective_stop = False
 
-    def moveL(self, pose: list[float], speed: float, acceleration: float, asynchronous: bool = False) -> bool:  # noqa: N802
+    def moveL(self, pose: list, *args: float | bool) -> bool:  # noqa: N802
+        """moveL(pose, speed, acceleration, asynchronous) or the path form moveL(path, asynchronous)."""
+        path = [p[:6] for p in pose] if pose and isinstance(pose[0], list | tuple) else [pose]
+        asynchronous = bool(args[-1]) if args else False
         if self._motion is not None or self.protective_stop:
             return False
         try:
-            move = self._sim.arm.plan_move(np.asarray(pose[:3], dtype=float), rotvec_to_matrix(pose[3:]))
+            move = self._sim.arm.plan_path([(np.asarray(p[:3], dtype=float), rotvec_to_matrix(p[3:])) for p in path])
         except UnreachablePoseError:
             return False
         world = self._sim.world
