@@ -1,0 +1,124 @@
+"""Safe arm motions between viewpoints: retreat along the probe axis, transit, approach along the next.
+
+A move from one viewpoint to the next goes through via poses of the arm's tool frame (the Stewart
+base, z toward the object): back off along the current probe axis to `standoff_m`, transit to the
+next viewpoint's stand-off, come in along its axis. If that transit is not clear, the path rises to
+`safe_z_m` (above the object) for the transit instead. Every segment is checked at a step of at most
+`step_m` of translation and `step_rad` of rotation by `clearance(translation, rotation) -> m` (the end
+effector's and arm's distance to the object and the table); a path is kept only if it stays at least
+`clearance_m` away everywhere, the target included.
+
+    path = safe_path(previous, target, clearance=lambda t, r: ..., config=MotionConfig())
+    if path is None: ...  # no clear path: the viewpoint is dropped
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from prospect_flow.errors import ConfigError
+
+__all__ = ["MotionConfig", "PathCheck", "check_segment", "safe_path"]
+
+Pose = tuple[np.ndarray, np.ndarray]  # translation (3,) m, rotation (3, 3), arm base frame
+Clearance = Callable[[np.ndarray, np.ndarray], float]
+
+
+@dataclass(frozen=True, slots=True)
+class MotionConfig:
+    standoff_m: float = 0.05  # how far back along the probe axis the arm retreats before a transit
+    safe_z_m: float | None = None  # transit height when the direct one is blocked (None: above the object + standoff)
+    clearance_m: float = 0.005
+    step_m: float = 0.005  # the issue's check step: at most 5 mm between checked poses
+    step_rad: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("standoff_m", "step_m", "step_rad"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)!r}")
+        if not self.clearance_m >= 0:
+            raise ConfigError(f"clearance_m: must not be negative, got {self.clearance_m!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PathCheck:
+    """The closest a checked path came (m) and where (the segment index, the fraction along it)."""
+
+    min_clearance_m: float
+    segment: int
+    fraction: float
+    checked: int  # poses checked
+
+
+def _slerp(r0: np.ndarray, r1: np.ndarray, f: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation, Slerp
+
+    return Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([r0, r1])))(f).as_matrix()
+
+
+def check_segment(
+    a: Pose, b: Pose, clearance: Clearance, *, step_m: float, step_rad: float
+) -> tuple[float, float, int]:
+    """(min clearance m, fraction where, poses checked) along the straight segment a → b (slerped rotation)."""
+    from scipy.spatial.transform import Rotation
+
+    length = float(np.linalg.norm(b[0] - a[0]))
+    turn = float(Rotation.from_matrix(b[1] @ a[1].T).magnitude())
+    n = max(1, math.ceil(length / step_m), math.ceil(turn / step_rad))
+    f = np.linspace(0.0, 1.0, n + 1)
+    rotations = _slerp(a[1], b[1], f) if turn > 1e-12 else np.repeat(a[1][None], n + 1, axis=0)
+    best, where = math.inf, 0.0
+    for k in range(n + 1):
+        d = clearance(a[0] + f[k] * (b[0] - a[0]), rotations[k])
+        if d < best:
+            best, where = d, float(f[k])
+    return best, where, n + 1
+
+
+def _check(poses: Sequence[Pose], clearance: Clearance, config: MotionConfig) -> PathCheck:
+    best = PathCheck(math.inf, -1, 0.0, 0)
+    checked = 0
+    for i in range(len(poses) - 1):
+        d, f, n = check_segment(poses[i], poses[i + 1], clearance, step_m=config.step_m, step_rad=config.step_rad)
+        checked += n
+        if d < best.min_clearance_m:
+            best = PathCheck(d, i, f, 0)
+        if d < config.clearance_m:
+            break  # blocked: no need to look further
+    return PathCheck(best.min_clearance_m, best.segment, best.fraction, checked)
+
+
+def _backed_off(pose: Pose, distance: float) -> Pose:
+    t, r = pose
+    return t - distance * r[:, 2], r  # tool z points at the object: back off against it
+
+
+def safe_path(
+    previous: Pose | None, target: Pose, *, clearance: Clearance, config: MotionConfig, top_z_m: float
+) -> tuple[list[Pose], PathCheck] | None:
+    """Via poses (before `target`) of a clear path from `previous` (None: the arm comes from above, out
+    of the object's space), and the check of it; None if neither the direct nor the high transit is clear.
+    `top_z_m`: the object's highest point (arm base frame), for the default transit height."""
+    safe_z = config.safe_z_m if config.safe_z_m is not None else top_z_m + config.standoff_m
+    approach = _backed_off(target, config.standoff_m)
+    candidates: list[list[Pose]] = []
+    if previous is not None:
+        retreat = _backed_off(previous, config.standoff_m)
+        candidates.append([retreat, approach])
+        up_from = (np.array([*retreat[0][:2], max(safe_z, retreat[0][2])]), retreat[1])
+        up_to = (np.array([*approach[0][:2], max(safe_z, approach[0][2])]), approach[1])
+        candidates.append([retreat, up_from, up_to, approach])
+        start: Pose | None = previous
+    else:
+        start = None
+        candidates.append([(np.array([*approach[0][:2], max(safe_z, approach[0][2])]), approach[1]), approach])
+    for via in candidates:
+        poses = [start, *via, target] if start is not None else [*via, target]
+        check = _check(poses, clearance, config)
+        if check.min_clearance_m >= config.clearance_m:
+            return via, check
+    return None

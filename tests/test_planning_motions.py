@@ -1,0 +1,44 @@
+"""Safe motions between viewpoints: retreat, transit, approach; every segment checked at <= 5 mm."""
+
+import numpy as np
+import pytest
+
+from prospect_flow.errors import ConfigError
+from prospect_flow.planning.motions import MotionConfig, check_segment, safe_path
+
+DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down at the object
+
+
+def wall_clearance(x_wall=0.0, top=0.10, thickness=0.01):
+    """Distance from the tool point to a wall x in [x_wall, x_wall + thickness], z <= top (a fin on the table)."""
+    def clearance(t, r):
+        dx = max(x_wall - t[0], 0.0, t[0] - (x_wall + thickness))
+        dz = max(t[2] - top, 0.0)
+        return float(np.hypot(dx, dz))
+    return clearance
+
+
+def test_a_direct_transit_is_kept_when_clear():
+    a, b = (np.array([-0.1, 0.0, 0.2]), DOWN), (np.array([0.1, 0.0, 0.2]), DOWN)
+    via, check = safe_path(a, b, clearance=wall_clearance(top=0.05), config=MotionConfig(), top_z_m=0.05)
+    assert len(via) == 2 and np.allclose(via[0][0], [-0.1, 0.0, 0.25]) and np.allclose(via[1][0], [0.1, 0.0, 0.25])
+    assert check.min_clearance_m >= 0.005 and check.checked >= 0.2 / 0.005
+
+
+def test_a_blocked_transit_goes_over_the_object():
+    a, b = (np.array([-0.1, 0.0, 0.05]), DOWN), (np.array([0.1, 0.0, 0.05]), DOWN)
+    fin = wall_clearance(top=0.15)  # 15 cm fin between the viewpoints, taller than the stand-off
+    via, check = safe_path(a, b, clearance=fin, config=MotionConfig(), top_z_m=0.15)
+    assert len(via) == 4 and via[1][0][2] == pytest.approx(0.20) and via[2][0][2] == pytest.approx(0.20)
+    assert check.min_clearance_m >= 0.005
+
+
+def test_no_clear_path_is_none_and_the_check_step_is_at_most_5_mm():
+    a, b = (np.array([-0.1, 0.0, 0.05]), DOWN), (np.array([0.005, 0.0, 0.05]), DOWN)  # the target is in the fin
+    assert safe_path(a, b, clearance=wall_clearance(top=0.15), config=MotionConfig(), top_z_m=0.15) is None
+    seen = []
+    check_segment(a, (np.array([0.1, 0.0, 0.05]), DOWN), lambda t, r: seen.append(t[0]) or 1.0,
+                  step_m=0.005, step_rad=0.05)
+    assert np.max(np.diff(seen)) <= 0.005 + 1e-12 and seen[0] == -0.1 and seen[-1] == pytest.approx(0.1)
+    with pytest.raises(ConfigError, match="step_m"):
+        MotionConfig(step_m=0)
