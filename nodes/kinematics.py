@@ -3,6 +3,8 @@ angles -> measured platform pose by FK.
 
 Nothing unreachable and nothing outside the tick window is ever published as a servo command: the
 refusal goes to `prospect/node/kinematics/error` (ERROR_UNREACHABLE_POSE) with every failing leg named.
+Nor is a pose whose straight path from the measured one leaves the workspace or jumps between IK
+branches (kinematics.stewart.path_reachable): the servos would swing through it on the way.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.errors import KinematicsError
 from prospect_flow.kinematics.stewart import forward_kinematics, goal_ticks, inverse_kinematics
+from prospect_flow.kinematics.stewart.path import path_reachable
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.messages.geometry import frame_transform, from_pose, to_pose
 from prospect_flow.rig.document import node_document
@@ -31,6 +34,7 @@ class Kinematics(Node):
         self.geometry = node_document(ctx).rig.stewart
         self.commands = 0
         self.last_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self.measured: tuple[np.ndarray, np.ndarray] | None = None  # the platform now (FK of the present angles)
 
     def on_message(self, topic, msg):
         if topic == topics.STEWART_TARGET.key:
@@ -47,6 +51,10 @@ class Kinematics(Node):
         try:
             result = inverse_kinematics(translation, rotation, self.geometry)
             ticks = goal_ticks(result, self.geometry)
+            if self.measured is not None:
+                path = path_reachable(self.measured, (translation, rotation), self.geometry)
+                if not path.reachable:
+                    raise KinematicsError(f"the path from the measured pose leaves the workspace: {path.reason}")
         except KinematicsError as e:
             return self.error(pb.ERROR_UNREACHABLE_POSE, f"refused platform pose: {e}", target.header)
         self.commands += 1
@@ -64,6 +72,7 @@ class Kinematics(Node):
             translation, rotation = forward_kinematics(angles, self.geometry, guess=self.last_pose)
         except KinematicsError as e:
             return self.error(pb.ERROR_NO_FK_SOLUTION, f"no platform pose for the present angles: {e}", state.header)
+        self.measured = (translation, rotation)
         out = pb.StewartPose()
         out.header.CopyFrom(state.header)
         to_pose(translation, rotation, out=out.pose)

@@ -1,21 +1,28 @@
 """Planner: depth camera cloud -> preprocessing -> object cloud + viewpoint plan (Algorithm 1).
 
 The camera cloud arrives with its pose in the arm base frame (foxglove PointCloud.pose), so
-everything the planner publishes is in the arm base frame.
+everything the planner publishes is in the arm base frame. Viewpoints are kept `clearance_m` clear
+of everything the camera saw off the table (and of the table): see `occupancy`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from prospect_flow import topics
-from prospect_flow.errors import PlanningError
+from prospect_flow.errors import ConfigError, KinematicsError, PlanningError
 from prospect_flow.kinematics.chain import tool_rotation
-from prospect_flow.messages import pb
-from prospect_flow.messages.geometry import cloud_points_in_frame, point_cloud, to_pose
-from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
+from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
+from prospect_flow.kinematics.rotations import Pose
+from prospect_flow.kinematics.stewart import neutral_pose
+from prospect_flow.messages import from_ndarray, pb, to_ndarray
+from prospect_flow.messages.geometry import cloud_points_in_frame, from_pose, point_cloud, to_pose
+from prospect_flow.planning.motions import MotionConfig, Route, route
+from prospect_flow.planning.ordering import travel_order
+from prospect_flow.planning.preprocess import PreprocessConfig, PreprocessResult, preprocess
 from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.node import Node
@@ -30,6 +37,22 @@ class Params:
     scan_distance_m: float = 0.03
     cloud_voxel_m: float = 0.002  # resolution of the object cloud the 4D cloud is built on
     crop_min_z_m: float = -1.0  # camera points below this (arm base frame) are discarded
+    clearance_m: float = 0.005  # least distance of the end effector to what the camera saw
+    occupancy_resolution_m: float = 0.005  # cells of what the camera saw
+    occupancy_behind_m: float = 0.05  # counted occupied behind every point seen (its hidden side)
+    order: str = "travel"  # travel: nearest neighbour + 2-opt on the arm's transit time | plan: Algorithm 1's
+    standoff_m: float = 0.05  # the arm retreats this far along the probe axis before a transit
+
+    def __post_init__(self) -> None:
+        for key in ("clearance_m", "occupancy_behind_m"):
+            if not (math.isfinite(getattr(self, key)) and getattr(self, key) >= 0):
+                raise ConfigError(f"{key}: must be ≥ 0 m, got {getattr(self, key)}")
+        if self.order not in ("travel", "plan"):
+            raise ConfigError(f"order: expected 'travel' or 'plan', got {self.order!r}")
+        if not (math.isfinite(self.standoff_m) and self.standoff_m > 0):
+            raise ConfigError(f"standoff_m: must be > 0 m, got {self.standoff_m}")
+        if not (math.isfinite(self.occupancy_resolution_m) and self.occupancy_resolution_m > 0):
+            raise ConfigError(f"occupancy_resolution_m: must be > 0 m, got {self.occupancy_resolution_m}")
 
 
 def probe_rotation(axis: np.ndarray) -> np.ndarray:
@@ -48,18 +71,50 @@ def _voxel(points: np.ndarray, size: float) -> np.ndarray:
     return np.asarray(pcd.voxel_down_sample(size).points)
 
 
-_DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE}
+def occupancy(points: np.ndarray, clean: PreprocessResult, camera: np.ndarray, params: Params) -> ObjectOccupancy:
+    """What the end effector must keep clear of: every camera point (N, 3) off the table plane of
+    `clean` (the object and anything else in view), filled behind along the rays from `camera` (3,),
+    and the table below that plane. A plane more than 10° from level is no table: its points count."""
+    keep = np.all(np.isfinite(points), axis=1)
+    table_z = None
+    if clean.plane_model is not None and abs(clean.plane_model[2]) >= _LEVEL_COS:
+        n, d = clean.plane_model[:3], clean.plane_model[3]
+        centre = clean.points.mean(axis=0)
+        table_z = -float(n[0] * centre[0] + n[1] * centre[1] + d) / float(n[2])  # under the object
+        with np.errstate(invalid="ignore"):
+            keep &= np.sign(n[2]) * (points @ n + d) > PreprocessConfig().plane_distance_m
+    return ObjectOccupancy.from_cloud(points[keep], camera, resolution_m=params.occupancy_resolution_m,
+                                      behind_m=params.occupancy_behind_m, table_z_m=table_z)
+
+
+def occupancy_message(occ: ObjectOccupancy, header: pb.Header, clearance_m: float) -> pb.Occupancy:
+    """The occupancy as logged (prospect/plan/occupancy): what `prospect check` measures clearance against."""
+    msg = pb.Occupancy(resolution_m=occ.resolution_m, margin_m=occ.margin_m, clearance_m=clearance_m,
+                       has_table=occ.table_z_m is not None, table_z_m=occ.table_z_m or 0.0)
+    msg.header.CopyFrom(header)
+    to_ndarray(np.asarray(occ.centres), out=msg.cells)
+    return msg
+
+
+def occupancy_from_message(msg: pb.Occupancy) -> ObjectOccupancy:
+    return ObjectOccupancy.from_cells(from_ndarray(msg.cells), msg.resolution_m, margin_m=msg.margin_m,
+                                      table_z_m=msg.table_z_m if msg.has_table else None)
+
+
+_LEVEL_COS = math.cos(math.radians(10.0))
+_DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE, DropReason.COLLISION: pb.DROP_COLLISION}
 
 
 class Planner(Node):
     name = "planner"
     inputs = (topics.CAMERA_POINTS.key,)
-    outputs = (topics.OBJECT_CLOUD.key, topics.PLAN.key, ERRORS)
+    outputs = (topics.OBJECT_CLOUD.key, topics.OCCUPANCY.key, topics.PLAN.key, ERRORS)
     Params = Params
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
         self.geometry = node_document(ctx).rig.stewart  # reachability of every viewpoint
+        self.bodies = EndEffectorBodies.from_geometry(self.geometry)
 
     def on_message(self, topic, msg):
         p = self.params
@@ -70,27 +125,54 @@ class Planner(Node):
             points = points[points[:, 2] >= p.crop_min_z_m]
             clean = preprocess(points, config=PreprocessConfig())
             obj = _voxel(clean.points, p.cloud_voxel_m)
+            seen = occupancy(points, clean, from_pose(msg.pose)[0], p)
             # the arm point sits the platform's home height above the tip (kinematics.chain), where
             # the paper's Algorithm 1 abstracts the Stewart platform as a 5 cm offset
             home = (0.0, 0.0, float(self.geometry.neutral_height))
             config = PlanConfig(voxel_size_m=p.voxel_m, scan_distance_m=p.scan_distance_m, mode=PlanMode(p.mode),
-                                arm_offset_m=home, stewart_home_m=home)
-            plan = plan_viewpoints(obj, config=config, geometry=self.geometry)
-        except (PlanningError, ValueError) as e:
+                                arm_offset_m=home, stewart_home_m=home, clearance_m=p.clearance_m)
+            plan = plan_viewpoints(obj, config=config, geometry=self.geometry, occupancy=seen)
+            # a transit over the object keeps the whole end effector above it: the tool (Stewart base)
+            # stands the platform's height and the scan distance above the probe tip's
+            trip = self._route(plan, seen, top_z=float(obj[:, 2].max()) + p.scan_distance_m + home[2])
+        except (PlanningError, KinematicsError, ValueError) as e:
             return [self.error(pb.ERROR_PLANNING_FAILED, f"planning failed: {e}", header)]
         return [
             (topics.OBJECT_CLOUD.key, point_cloud(obj, stamp_ns=stamp, frame_id=msg.frame_id)),
-            (topics.PLAN.key, self._plan_message(plan, header)),
+            (topics.OCCUPANCY.key, occupancy_message(seen, header, p.clearance_m)),
+            (topics.PLAN.key, self._plan_message(plan, trip, header)),
         ]
 
-    def _plan_message(self, plan, header: pb.Header) -> pb.ViewpointPlan:
+    def _route(self, plan, seen: ObjectOccupancy, *, top_z: float) -> Route:
+        """The kept viewpoints in visiting order, each with a clear path from the one before."""
+        p = self.params
+        tools = [(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i])) for i in range(len(plan))]
+        if not tools:
+            return Route((), (), (), 0)
+        order = None
+        if p.order == "travel":
+            order = travel_order(np.array([t for t, _ in tools]), np.array([r for _, r in tools]))
+        platforms = [Pose(plan.stewart_translations_m[i], plan.stewart_rotations[i]) for i in range(len(plan))]
+        neutral = Pose(*neutral_pose(geometry=self.geometry))
+        horizon = p.clearance_m + 1e-3  # exact below it: enough to decide
+
+        def clearance_at(k: int, translation: np.ndarray, rotation: np.ndarray) -> float:
+            platform = platforms[k] if k >= 0 else neutral  # the platform holds the pose it settled at
+            return clearance(seen, self.bodies, Pose(translation, rotation), platform, horizon_m=horizon).distance_m
+
+        return route(tools, clearance_at, config=MotionConfig(standoff_m=p.standoff_m, clearance_m=p.clearance_m),
+                     top_z_m=top_z, order=order)
+
+    def _plan_message(self, plan, trip: Route, header: pb.Header) -> pb.ViewpointPlan:
         out = pb.ViewpointPlan(mode=plan.mode.value, voxel_m=self.params.voxel_m,
                                scan_distance_m=self.params.scan_distance_m, coverage=float(plan.coverage))
         out.header.CopyFrom(header)
-        for i in range(len(plan)):
-            vp = out.viewpoints.add(index=i, feasible=True)
+        for i, path in zip(trip.order, trip.paths, strict=True):  # in visiting order, the path into each
+            vp = out.viewpoints.add(index=len(out.viewpoints), feasible=True)
             vp.header.CopyFrom(header)
-            vp.header.viewpoint_index = i
+            vp.header.viewpoint_index = vp.index
+            for translation, rotation in path:
+                to_pose(translation, rotation, out=vp.approach.add())
             s = plan.downsampled[plan.indices[i]]
             vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
             n = plan.normals[i]
@@ -98,6 +180,12 @@ class Planner(Node):
             to_pose(plan.tips[i], probe_rotation(plan.probe_axes[i]), out=vp.probe_pose)
             to_pose(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i]), out=vp.arm_pose)  # tool frame
             to_pose(plan.stewart_translations_m[i], plan.stewart_rotations[i], out=vp.stewart_pose)
+        for i, _ in trip.blocked:
+            vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, drop=pb.DROP_PATH_BLOCKED,
+                                    detail=f"no path from the viewpoint before clears the object by "
+                                           f"{self.params.clearance_m * 1e3:g} mm (direct or over the top)")
+            s = plan.downsampled[plan.indices[i]]
+            vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
         for d in plan.dropped:
             vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, drop=_DROPS[d.reason],
                                     detail=str(d.detail or d.reason.value))

@@ -21,6 +21,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.errors import KinematicsError
 from prospect_flow.kinematics.chain import probe_in_base
+from prospect_flow.kinematics.collision import EndEffectorBodies
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart import neutral_pose
 from prospect_flow.kinematics.tof import match_surface
@@ -129,7 +130,7 @@ class Sequencer(Node):
     inputs = (
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
-        KINEMATICS_ERRORS, PLANNER_ERRORS, topics.HEALTH.key, topics.NODE_INFO.key,
+        KINEMATICS_ERRORS, PLANNER_ERRORS, topics.HEALTH.key, topics.NODE_INFO.key, topics.OCCUPANCY.key,
     )
     outputs = (
         topics.SCAN_PROGRESS.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
@@ -149,6 +150,9 @@ class Sequencer(Node):
         self.watchdog = Watchdog(self.params.heartbeat_timeout)
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
+        self.occupancy = None  # the planner's (prospect/plan/occupancy): a correction is checked against it
+        self.clearance_m = 0.0
+        self.bodies = EndEffectorBodies.from_geometry(self.geometry)
         self.skips: Counter[int] = Counter()
 
     # -- the node ------------------------------------------------------------------------------
@@ -162,6 +166,11 @@ class Sequencer(Node):
             return []
         if topics.intersects(topics.NODE_INFO.key, topic):  # who publishes what: for the watchdog's reasons
             self.watchdog.on_info(msg)
+            return []
+        if topic == topics.OCCUPANCY.key:  # what a normal correction must keep clear of
+            from prospect_flow.nodes.planner import occupancy_from_message
+
+            self.occupancy, self.clearance_m = occupancy_from_message(msg), msg.clearance_m
             return []
         expired = None
         if topics.intersects(topics.HEALTH.key, topic):
@@ -361,16 +370,15 @@ class Sequencer(Node):
         p = self.params
         acq = self._id()
         header = self._header(vp.index, acq)
-        cmd = pb.ArmCommand(command_id=self._id())
-        cmd.header.CopyFrom(header)
-        cmd.target.CopyFrom(vp.arm_pose)
-        cmd.waypoints.extend(vp.approach)  # the planner's checked path from the previous viewpoint
-        (_, arm), = yield Step([(topics.ARM_COMMAND.key, cmd)],
-                               lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
-                               what="the arm", depends_on=(topics.ARM_STATE.key,))
-        if not arm.reached:
-            raise StepFailed(pb.SKIP_ARM_NOT_REACHED, f"arm: {arm.error or 'target not reached'}")
-        measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
+        if vp.approach:
+            # the planner's checked path: to the stand-off with the platform as it was, the platform to
+            # this viewpoint's pose there, then in along the probe axis
+            yield from self._move_arm(vp.approach[-1], vp.approach[:-1], header)
+            measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
+            arm = yield from self._move_arm(vp.arm_pose, (), header)
+        else:
+            arm = yield from self._move_arm(vp.arm_pose, (), header)
+            measured = yield from self._settle(*from_pose(vp.stewart_pose), header)
         yield self._lamps(False, header)
         (_, tof), = yield self._tof(header)
         correction, notes = pb.CORRECTION_NONE, []
@@ -383,6 +391,11 @@ class Sequencer(Node):
                     raise StepFailed(pb.SKIP_NO_VALID_TOF, f"ToF: {e}") from None
                 correction = pb.CORRECTION_NO_SURFACE  # some range is valid: acquire at the planned pose
                 notes.append(f"no normal correction ({e})")
+                break
+            unsafe = self._too_close(arm.pose, corrected)
+            if unsafe:
+                correction = pb.CORRECTION_REFUSED
+                notes.append(f"normal correction refused: {unsafe}")
                 break
             (topic, reply), = yield self._platform(corrected.translation, corrected.rotation, header)
             if topic == KINEMATICS_ERRORS:  # the corrected pose is out of reach: acquire at the planned one
@@ -409,6 +422,30 @@ class Sequencer(Node):
         done = self._progress(pb.SCAN_VIEWPOINT_DONE, viewpoint=vp.index, correction=correction,
                               detail="; ".join(notes))
         yield Step([(topics.ACQUISITION.key, acquisition), done])
+
+    def _too_close(self, arm_pose, platform: Pose) -> str:
+        """Why the platform at `platform` (with the tool at `arm_pose`) would break the plan's clearance, or ""."""
+        if self.occupancy is None:
+            return "no occupancy from the planner to check it against"
+        from prospect_flow.kinematics.collision import clearance
+
+        c = clearance(self.occupancy, self.bodies, Pose(*from_pose(arm_pose)), platform,
+                      horizon_m=self.clearance_m + 1e-3)
+        if c.distance_m < self.clearance_m:
+            return f"it would bring the {c.describe()} (clearance {self.clearance_m * 1e3:g} mm)"
+        return ""
+
+    def _move_arm(self, target, waypoints, header: pb.Header):
+        cmd = pb.ArmCommand(command_id=self._id())
+        cmd.header.CopyFrom(header)
+        cmd.target.CopyFrom(target)
+        cmd.waypoints.extend(waypoints)
+        (_, arm), = yield Step([(topics.ARM_COMMAND.key, cmd)],
+                               lambda t, m: t == topics.ARM_STATE.key and m.command_id == cmd.command_id,
+                               what="the arm", depends_on=(topics.ARM_STATE.key,))
+        if not arm.reached:
+            raise StepFailed(pb.SKIP_ARM_NOT_REACHED, f"arm: {arm.error or 'target not reached'}")
+        return arm
 
     def _safe_pose(self):
         """The platform's neutral pose (horns horizontal), sent without waiting: the device may be gone."""

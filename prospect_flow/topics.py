@@ -50,6 +50,8 @@ CAMERA_REQUEST = Topic("prospect/camera/request", pb.CameraRequest, "take one de
 CAMERA_POINTS = Topic("prospect/camera/points", PointCloud, "depth camera cloud, camera frame")
 OBJECT_CLOUD = Topic("prospect/cloud/object", PointCloud, "preprocessed object cloud, arm base frame")
 PLAN = Topic("prospect/plan", pb.ViewpointPlan, "planned viewpoints")
+OCCUPANCY = Topic("prospect/plan/occupancy", pb.Occupancy,
+                  "what the end effector must keep clear of (the planner's, from the camera cloud)")
 ARM_COMMAND = Topic("prospect/arm/command", pb.ArmCommand, "move the arm tool frame")
 ARM_STATE = Topic("prospect/arm/state", pb.ArmState, "measured arm tool frame, reply to a command")
 ARM_POSE = Topic("prospect/arm/pose", PoseInFrame, "arm tool frame for Foxglove")
@@ -62,7 +64,7 @@ ESTOP = Topic("prospect/estop", pb.EStop, "every actuator node stops within one 
 CATALOGUE: tuple[Topic, ...] = (
     CLOCK, HEALTH, NODE_INFO, NODE_ERROR, SCAN_COMMAND, SCAN_PROGRESS, ESTOP, SERVO_COMMAND, SERVO_STATE,
     STEWART_TARGET, STEWART_MEASURED, TOF_REQUEST, TOF_RANGES, LAMP_COMMAND, LAMP_STATE, SPECTRUM_REQUEST, SPECTRUM_RAW,
-    SPECTRUM_REFERENCE, SPECTRUM_CALIBRATED, CAMERA_REQUEST, CAMERA_POINTS, OBJECT_CLOUD, PLAN, ARM_COMMAND,
+    SPECTRUM_REFERENCE, SPECTRUM_CALIBRATED, CAMERA_REQUEST, CAMERA_POINTS, OBJECT_CLOUD, PLAN, OCCUPANCY, ARM_COMMAND,
     ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD,
 )
 

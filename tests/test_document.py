@@ -94,7 +94,9 @@ def test_print_config_is_the_resolved_document(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [f"prospect: error: {bad}: nodes.planner.voxel: unknown option "
-                                               f"(known: cloud_voxel_m, crop_min_z_m, mode, scan_distance_m, voxel_m)"]
+                                               f"(known: clearance_m, cloud_voxel_m, crop_min_z_m, mode, "
+                                               f"occupancy_behind_m, occupancy_resolution_m, order, scan_distance_m, "
+                                               "standoff_m, voxel_m)"]
 
 
 def test_nodes_that_need_the_document_refuse_to_start_without_it():

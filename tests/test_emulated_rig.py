@@ -63,7 +63,7 @@ def test_the_servo_driver_moves_the_worlds_servos(rig):
         goal = goal_ticks(inverse_kinematics(translation + [0.0, 0.0, 0.004], rotation, config.stewart),
                           config.stewart)  # 4 mm up
         bus.write_goal_ticks(goal)
-        emulator.servo_chain.wait_handled(emulator.servo_chain.handled + 1)
+        emulator.servo_chain.wait_for(lambda: emulator.servo_chain.goal_writes, 2.0, "the goal write")
         time.sleep(max(0.0, (world.servos_settled_ns - time.time_ns()) / 1e9) + 0.05)
         present = bus.read_present_ticks()
         assert np.all(np.abs(present - start) > 20)

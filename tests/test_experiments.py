@@ -18,7 +18,7 @@ def ablation(tmp_path_factory):
 
 
 def test_ablation_compares_each_ablation_with_normal_matching_point_by_point(ablation):
-    assert ablation.voxel_m == 0.08
+    assert ablation.voxel_m == 0.06
     assert [s.mode for s in ablation.scans] == ["normal", *ABLATIONS]
     for s in ablation.scans:
         assert s.done > 0 and s.done + s.skipped == s.planned
@@ -26,7 +26,9 @@ def test_ablation_compares_each_ablation_with_normal_matching_point_by_point(abl
         # every scan sees the boulder's own spectra: close to the truth, but never equal (mixing, noise)
         assert 0 < s.truth_sam_mean < 0.2
     for mode in ABLATIONS:
-        assert ablation.scan(mode).dropped == 0  # R_stew = I (or a vertical normal) is always reachable
+        # R_stew = I (or a vertical normal) is always reachable: what is dropped collides (the platform disk
+        # over the flanks, with the probe held vertical)
+        assert set(ablation.scan(mode).drops) <= {"DROP_COLLISION", "DROP_PATH_BLOCKED"}
         c = ablation.comparison(mode)
         s = c.sam
         assert 100 < s.n_points == np.count_nonzero(np.isfinite(s.per_point)) < ablation.n_points

@@ -1,5 +1,7 @@
-"""Stewart platform: geometry, IK (paper eqs. 5-8), FK, workspace, servo ticks, config, metrics."""
+"""Stewart platform: geometry, IK (paper eqs. 5-8), FK, physical limits, continuity, workspace, servo
+ticks, config, metrics."""
 
+import itertools
 import math
 from pathlib import Path
 
@@ -27,8 +29,10 @@ from prospect_flow.kinematics.stewart import (
     goal_ticks,
     inverse_kinematics,
     neutral_pose,
+    path_reachable,
     workspace,
 )
+from prospect_flow.kinematics.stewart._rods import EXACT_BELOW, segment_distance
 
 DATA = Path(__file__).parent / "data"
 G = StewartGeometry.prospect()
@@ -214,14 +218,32 @@ finite = st.floats(-0.2, 0.2, allow_nan=False)
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
 
 
+def expected_status(ik, g):
+    """The leg status from the result's own numbers: the first failing check, in LegStatus order."""
+    checks = [
+        (np.abs(ik.ratio) > 1, LegStatus.NO_SOLUTION),
+        (ik.angles < g.servo_min, LegStatus.BELOW_WINDOW),
+        (ik.angles > g.servo_max, LegStatus.ABOVE_WINDOW),
+        (ik.horn_misalignment > g.horn_joint_max_misalignment, LegStatus.BALL_JOINT_HORN),
+        (ik.platform_misalignment > g.platform_joint_max_misalignment, LegStatus.BALL_JOINT_PLATFORM),
+        (ik.rod_clearance < 0, LegStatus.ROD_INTERFERENCE),
+        (ik.plate_clearance < 0, LegStatus.PLATFORM_INTERFERENCE),
+    ]
+    out = np.zeros(ik.leg_status.shape, dtype=np.uint8)
+    for failing, status in reversed(checks):
+        out[failing] = status
+    return out
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(finite, finite, st.floats(-0.05, 0.25)), st.tuples(angle, angle, angle))
 def test_no_nan_ever_escapes_and_reachable_is_consistent(t, e):
     ik = inverse_kinematics(np.array(t), geometry=G, euler=np.array(e))
     assert np.all(np.isfinite(ik.angles)) and np.all(np.isfinite(ik.ratio) | np.isinf(ik.ratio))
-    solvable = np.abs(ik.ratio) <= 1
-    in_window = (ik.angles >= G.servo_min) & (ik.angles <= G.servo_max)
-    assert bool(ik.reachable) == bool(np.all(solvable & in_window))
+    assert np.all(np.isfinite(ik.horn_misalignment)) and np.all(np.isfinite(ik.platform_misalignment))
+    assert not np.any(np.isnan(ik.rod_clearance)) and not np.any(np.isnan(ik.plate_clearance))
+    np.testing.assert_array_equal(ik.leg_status, expected_status(ik, G))
+    assert bool(ik.reachable) == bool(np.all(ik.leg_status == LegStatus.OK))
     if ik.reachable:
         ticks = goal_ticks(ik, G)
         assert ticks.dtype == np.int64
@@ -288,8 +310,18 @@ def test_workspace_of_the_paper_validation_box():
     box = PoseBox.paper_validation(G)
     assert box.center[2] == H0 and box.half_width == (0.0, 0.0, 0.02, 0.0, 0.4, 0.4)
     rep = workspace(G, n=20_000, seed=0)
-    assert rep.reachable_fraction + rep.no_solution_fraction + rep.window_fraction == pytest.approx(1.0)
+    shares = (
+        rep.reachable_fraction,
+        rep.no_solution_fraction,
+        rep.window_fraction,
+        rep.ball_joint_horn_fraction,
+        rep.ball_joint_platform_fraction,
+        rep.rod_interference_fraction,
+        rep.platform_interference_fraction,
+    )
+    assert sum(shares) == pytest.approx(1.0)
     assert 0.6 < rep.reachable_fraction < 0.85
+    assert 0.0 < rep.ball_joint_platform_fraction < 0.02  # the rod ends cost little of the paper's box
     assert workspace(G, n=20_000, seed=0) == rep
     small = workspace(G, box=PoseBox((0, 0, H0, 0, 0, 0), (0.005, 0.005, 0.005, 0.05, 0.05, 0.05)), n=2000)
     assert small.reachable_fraction == 1.0
@@ -380,6 +412,25 @@ def test_geometry_from_toml_matches_published():
         ({"servos": {"offset": 1}}, "stewart.servos.offset: unknown option"),
         ({"servos": 3}, "stewart.servos: expected a table"),
         ({"rod_length_m": 0.01}, "impossible geometry"),
+        (
+            {"horn_joint_max_misalignment_deg": 0.0},
+            "stewart.horn_joint_max_misalignment_deg: expected 0 < angle <= 90 (degrees), got 0.0",
+        ),
+        ({"platform_joint_max_misalignment_deg": 95}, "platform_joint_max_misalignment_deg: expected 0 < angle"),
+        ({"platform_joint_max_misalignment_rad": 2.0}, "platform_joint_max_misalignment_rad: expected 0 < angle"),
+        ({"horn_joint_max_misalignment_deg": "wide"}, "stewart.horn_joint_max_misalignment_deg: expected a finite"),
+        (
+            {"horn_joint_max_misalignment_deg": 30, "horn_joint_max_misalignment_rad": 0.5},
+            "stewart.horn_joint_max_misalignment_rad: give horn_joint_max_misalignment_deg or",
+        ),
+        ({"rod_radius_m": -0.001}, "stewart.rod_radius_m: expected a radius >= 0 m, got -0.001"),
+        ({"platform_plate_radius_m": -1}, "stewart.platform_plate_radius_m: expected a radius >= 0 m"),
+        ({"platform_joint_axes": [[0, 1, 0]] * 5}, "stewart.platform_joint_axes: expected 6 values, got 5"),
+        (
+            {"platform_joint_axes": [[0, 1, 0]] * 5 + [[0, 0, 0]]},
+            "stewart.platform_joint_axes[5]: expected a non-zero direction, got [0.0, 0.0, 0.0]",
+        ),
+        ({"rod_radius_mm": 2}, "stewart.rod_radius_mm: unknown option"),
     ],
 )
 def test_bad_config_names_the_key_path(table, message):
@@ -401,10 +452,20 @@ def test_bad_toml_files(tmp_path):
 
 def assert_bit_identical(a, b):
     """Every array and float of two geometries equal to the bit."""
-    for name in ("base_anchors", "platform_anchors", "beta"):
+    for name in ("base_anchors", "platform_anchors", "beta", "platform_joint_axes"):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), name
-    for name in ("horn_length", "rod_length", "servo_min", "servo_max", "neutral_height"):
+    for name in (
+        "horn_length",
+        "rod_length",
+        "servo_min",
+        "servo_max",
+        "neutral_height",
+        "horn_joint_max_misalignment",
+        "platform_joint_max_misalignment",
+        "rod_radius",
+        "plate_radius",
+    ):
         x, y = getattr(a, name), getattr(b, name)
         assert type(x) is type(y) is float and np.float64(x).tobytes() == np.float64(y).tobytes(), name
     for name in ("direction", "zero_ticks", "tick_min", "tick_max"):
@@ -421,6 +482,11 @@ MODIFIED = StewartGeometry(
     servo_min=-0.8,  # radians that are no round number of degrees
     servo_max=1.3,
     servos=ServoCalibration([-1, 1, -1, 1, -1, 1], [2040, 2051, 2046, 2049, 2050, 2047], [1200] * 6, [2900] * 6),
+    horn_joint_max_misalignment=0.45,  # radians again
+    platform_joint_max_misalignment=math.radians(25.0),
+    platform_joint_axes=np.array([[0.0, 1.0, 0.2]] * 6),  # any length
+    rod_radius=0.003,
+    plate_radius=0.05,
 )
 PARAMETRIC = StewartGeometry.from_parameters(0.065, 0.06, math.radians(20), math.radians(12), 0.04, 0.11)
 
@@ -437,7 +503,16 @@ def test_to_mapping_round_trips_bit_identical(g, tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text(tomli_w.dumps({"stewart": table}))
     assert_bit_identical(StewartGeometry.from_toml(path), g)
-    explicit = {"horn_length_m", "rod_length_m", "base_anchors_m", "platform_anchors_m", "neutral_height_m"}
+    explicit = {
+        "horn_length_m",
+        "rod_length_m",
+        "base_anchors_m",
+        "platform_anchors_m",
+        "neutral_height_m",
+        "platform_joint_axes",
+        "rod_radius_m",
+        "platform_plate_radius_m",
+    }
     assert explicit | {"servos"} <= set(table)
     assert set(table["servos"]) == {"direction", "zero_ticks", "tick_min", "tick_max"}
     assert not {"base_radius_m", "platform_radius_m", "theta_b_deg", "theta_p_deg"} & set(table)
@@ -456,6 +531,11 @@ def test_to_mapping_writes_degrees_where_they_read_back_exactly():
     assert modified["servos"]["direction"] == [-1, 1, -1, 1, -1, 1]
     assert modified["servos"]["zero_ticks"] == [2040, 2051, 2046, 2049, 2050, 2047]
     assert PARAMETRIC.to_mapping()["beta_rad"] == PARAMETRIC.beta.tolist()
+    assert (table["horn_joint_max_misalignment_deg"], table["platform_joint_max_misalignment_deg"]) == (30.0, 30.0)
+    assert table["rod_radius_m"] == 0.0025 and table["platform_plate_radius_m"] == pytest.approx(0.0569, abs=1e-4)
+    assert modified["horn_joint_max_misalignment_rad"] == 0.45
+    assert modified["platform_joint_max_misalignment_deg"] == 25.0
+    assert modified["platform_joint_axes"] == [[0.0, 1.0, 0.2]] * 6
 
 
 def test_angles_in_radians_read_like_degrees():
@@ -508,6 +588,189 @@ def test_every_function_needs_the_geometry():
     ):
         with pytest.raises(TypeError):
             call()
+
+
+# --- physical limits: rod ends, interference, continuity -------------------------------------------------
+
+RELAXED = StewartGeometry(  # the published legs without the rod ends' limits
+    G.base_anchors,
+    G.platform_anchors,
+    G.beta,
+    G.horn_length,
+    G.rod_length,
+    horn_joint_max_misalignment=math.pi / 2,
+    platform_joint_max_misalignment=math.pi / 2,
+    rod_radius=0.0,
+    plate_radius=0.0,
+)
+
+
+def test_published_rod_ends_and_pins():
+    assert G.horn_joint_max_misalignment == G.platform_joint_max_misalignment == pytest.approx(math.radians(30))
+    # the platform pins default to the servo shafts' direction: every rod end centred in the neutral pose
+    np.testing.assert_allclose(G.platform_joint_axes, np.stack([-np.sin(G.beta), np.cos(G.beta), 0 * G.beta], -1))
+    ik = inverse_kinematics(*neutral_pose(G), G)
+    assert np.all(ik.horn_misalignment < math.radians(1)) and np.all(ik.platform_misalignment < math.radians(1))
+    assert np.all(ik.rod_clearance == EXACT_BELOW) and np.all(ik.touching_rod == 0)
+    assert np.all(ik.plate_clearance > 0.003)
+
+
+def test_the_flipped_branch_at_106_degrees_is_refused_by_the_ball_joints():
+    """A 1.85 rad tilt about x solves inside the servo window, but on a branch no rod end allows."""
+    t, r = [0.0, 0.0, H0], euler_zyx_to_matrix([0.0, 0.0, 1.85])
+    assert inverse_kinematics(t, r, RELAXED).reachable  # what the IK alone reported
+    ik = inverse_kinematics(t, r, G)
+    assert not ik.reachable
+    assert ik.leg_status[:2].tolist() == [LegStatus.BALL_JOINT_HORN] * 2
+    assert ik.horn_misalignment[0] == pytest.approx(math.radians(51.7), abs=math.radians(0.1))
+    with pytest.raises(StewartUnreachableError) as info:
+        ik.raise_if_unreachable()
+    assert "leg 1: horn ball joint at 51.7° > 30° limit" in str(info.value)
+    assert [f.status for f in info.value.failures][:2] == [LegStatus.BALL_JOINT_HORN] * 2
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.05, 0.1, 0.2, -0.2])
+def test_the_neutral_pose_and_small_tilts_stay_reachable(tilt):
+    for euler in ([0.0, tilt, 0.0], [0.0, 0.0, tilt], [tilt, tilt / 2, -tilt / 2]):
+        assert inverse_kinematics([0.0, 0.0, H0], geometry=G, euler=euler).reachable, euler
+
+
+def test_a_platform_end_tilted_past_its_rod_end_is_refused():
+    limited = StewartGeometry(
+        G.base_anchors, G.platform_anchors, G.beta, 0.04, 0.1, platform_joint_max_misalignment=math.radians(10)
+    )
+    ik = inverse_kinematics([0.0, 0.0, H0], geometry=limited, euler=[0.0, 0.0, 0.3])
+    assert LegStatus.BALL_JOINT_PLATFORM in ik.leg_status.tolist()
+    message = str(pytest.raises(StewartUnreachableError, ik.raise_if_unreachable).value)
+    assert "platform ball joint at" in message and "> 10° limit" in message
+
+
+def test_crossing_rods_are_refused_as_interference():
+    """Legs 1 and 2 with their platform anchors swapped: the two rods cross in the neutral pose."""
+    swapped = G.platform_anchors[[1, 0, 2, 3, 4, 5]]
+    crossed = StewartGeometry(G.base_anchors, swapped, G.beta, G.horn_length, G.rod_length)
+    ik = inverse_kinematics(*neutral_pose(crossed), crossed)
+    assert not ik.reachable
+    assert ik.leg_status.tolist() == [LegStatus.ROD_INTERFERENCE] * 2 + [LegStatus.OK] * 4
+    assert ik.touching_rod.tolist()[:2] == [2, 1]
+    assert ik.rod_clearance[0] == pytest.approx(-2 * crossed.rod_radius, abs=1e-4)  # the axes meet
+    message = str(pytest.raises(StewartUnreachableError, ik.raise_if_unreachable).value)
+    assert "leg 1: rod touches rod 2, axes 0.00 mm apart < 5 mm rod diameter" in message
+
+
+def test_rods_through_the_platform_plate_are_refused():
+    wide = StewartGeometry(G.base_anchors, G.platform_anchors, G.beta, 0.04, 0.1, plate_radius=0.07)
+    ik = inverse_kinematics(*neutral_pose(wide), wide)
+    assert ik.leg_status.tolist() == [LegStatus.PLATFORM_INTERFERENCE] * 6
+    with pytest.raises(StewartUnreachableError, match="leg 1: rod touches the platform plate, .* mm overlap"):
+        ik.raise_if_unreachable()
+    # the published plate stops short of the anchors' rod-end eyes
+    assert G.plate_radius == pytest.approx(math.hypot(7.5, 62.96) * 1e-3 - 0.0065)
+
+
+THICK_RODS = StewartGeometry(G.base_anchors, G.platform_anchors, G.beta, 0.04, 0.1, rod_radius=0.006)
+
+
+@pytest.mark.parametrize("g", [G, THICK_RODS], ids=["published", "thick-rods"])
+def test_rod_clearance_is_the_exact_segment_distance(g):
+    """Against every pair measured directly: exact below the cap, the cap above it."""
+    t, e = random_poses(4000, seed=8, xy=0.03, z=0.03, angle=0.9)
+    ik = inverse_kinematics(t, geometry=g, euler=e)
+    r = euler_zyx_to_matrix(e)
+    tips = g.horn_tips(ik.angles)
+    rods = t[:, None, :] + G.platform_anchors @ np.swapaxes(r, -1, -2) - tips
+    valid = (ik.leg_status != LegStatus.NO_SOLUTION) & (ik.angles >= g.servo_min) & (ik.angles <= g.servo_max)
+    gap = np.full((len(t), 6), np.inf)
+    for i, j in itertools.combinations(range(6), 2):
+        d = segment_distance(tuple(tips[:, i].T), tuple(rods[:, i].T), tuple(tips[:, j].T), tuple(rods[:, j].T))[0]
+        d = np.where(valid[:, i] & valid[:, j], d - 2 * g.rod_radius, np.inf)
+        gap[:, i], gap[:, j] = np.minimum(gap[:, i], d), np.minimum(gap[:, j], d)
+    assert np.any(gap < 0)
+    np.testing.assert_allclose(ik.rod_clearance, np.minimum(gap, EXACT_BELOW), atol=1e-12)
+
+
+def test_plate_clearance_never_overstates_the_distance():
+    t, e = random_poses(3000, seed=9, xy=0.03, z=0.03, angle=0.9)
+    ik = inverse_kinematics(t, geometry=G, euler=e)
+    r = euler_zyx_to_matrix(e)
+    tips = np.einsum("nji,nkj->nki", r, G.horn_tips(ik.angles) - t[:, None, :])  # platform frame
+    s = np.linspace(0.0, 1.0, 801)[:, None]
+    true = np.empty((len(t), 6))
+    for leg in range(6):
+        q = tips[:, leg, None, :] + s * (G.platform_anchors[leg] - tips[:, leg, None, :])
+        outside = np.maximum(np.hypot(q[..., 0], q[..., 1]) - G.plate_radius, 0.0)
+        true[:, leg] = np.hypot(outside, q[..., 2]).min(axis=-1) - G.rod_radius
+    valid = ik.leg_status != LegStatus.NO_SOLUTION
+    assert np.all(ik.plate_clearance[valid] <= true[valid] + 1e-9)
+    assert np.any(true[valid] < 0) and not np.any((true < 0) & (ik.plate_clearance >= 0) & valid)
+    assert np.all(true[ik.reachable] > 0)
+
+
+def test_a_path_across_the_branch_flip_is_refused():
+    start, far = neutral_pose(G), ([0.0, 0.0, H0], euler_zyx_to_matrix([0.0, 0.0, 1.85]))
+    # without the rod-end limits the far pose itself passes, but not the way there
+    for g in (G, RELAXED):
+        path = path_reachable(start, far, g)
+        assert not path.reachable
+        assert 0 < path.first_failure < len(path.translations) - 1
+        assert path.first_failure == pytest.approx(0.45 / 1.85 * (len(path.translations) - 1), abs=4)
+        assert "below the servo window" in path.reason or "no solution" in path.reason
+        with pytest.raises(StewartUnreachableError, match=f"at step {path.first_failure} of"):
+            path.raise_if_unreachable()
+    np.testing.assert_allclose(path.rotations[-1], far[1], atol=1e-12)
+    assert np.max(np.linalg.norm(np.diff(path.translations, axis=0), axis=-1)) <= 1e-3
+
+
+def test_a_path_between_nearby_poses_passes_from_servo_angles_or_a_pose():
+    a = (np.array([0.002, -0.001, H0 + 0.003]), euler_zyx_to_matrix([0.05, 0.1, -0.05]))
+    b = (np.array([-0.004, 0.003, H0 - 0.006]), euler_zyx_to_matrix([-0.1, -0.15, 0.12]))
+    path = path_reachable(a, b, G)
+    assert path.reachable and path.first_failure is None and path.reason == ""
+    turn = np.arccos((np.trace(a[1].T @ b[1]) - 1) / 2)
+    steps = max(math.ceil(np.linalg.norm(b[0] - a[0]) / 1e-3), math.ceil(turn / 0.01))
+    assert len(path.translations) == steps + 1
+    angles = path.raise_if_unreachable()
+    assert angles.shape == (steps + 1, 6)
+    assert np.max(np.abs(np.diff(angles, axis=0))) < 0.05
+    from_angles = path_reachable(inverse_kinematics(*a, G).angles, b, G, step_rad=0.005)
+    assert from_angles.reachable and len(from_angles.translations) == math.ceil(turn / 0.005) + 1
+    np.testing.assert_allclose(from_angles.translations[0], a[0], atol=1e-9)
+
+
+def test_a_fast_but_continuous_servo_move_is_not_a_branch_jump():
+    """Every step moves the servos more than the limit, but halving the step halves the move."""
+    a = (np.array([0.0, 0.0, H0]), np.eye(3))
+    b = (np.array([0.0, 0.0, H0 + 0.004]), euler_zyx_to_matrix([0.0, 0.05, 0.0]))
+    path = path_reachable(a, b, G, max_servo_step_rad=1e-4)
+    assert path.reachable
+    assert np.max(np.abs(np.diff(path.angles, axis=0))) > 1e-4
+
+
+def test_a_path_from_servo_angles_on_another_branch_is_refused():
+    """The neutral pose with leg 1's horn on the rod equation's other solution (pointing back, −176°)."""
+    ik = inverse_kinematics(*neutral_pose(G), G)
+    lv = G.platform_anchors + (0, 0, H0) - G.base_anchors
+    a = 2 * G.horn_length * lv[:, 2]
+    b = 2 * G.horn_length * (np.cos(G.beta) * lv[:, 0] + np.sin(G.beta) * lv[:, 1])
+    c = np.sum(lv**2, -1) - (G.rod_length**2 - G.horn_length**2)
+    other = np.pi - np.arcsin(c / np.hypot(a, b)) - np.arctan2(b, a)  # eq. 5's second root
+    angles = ik.angles.copy()
+    angles[0] = np.angle(np.exp(1j * other[0]))
+    assert abs(angles[0]) > 1.0
+    t, r = forward_kinematics(angles, G, guess=neutral_pose(G))
+    np.testing.assert_allclose(inverse_kinematics(t, r, G).angles[1:], angles[1:], atol=1e-6)
+    path = path_reachable(angles, neutral_pose(G), G)
+    assert not path.reachable and path.first_failure == 0
+    assert "on another IK branch (leg 1 is 176.19° from the IK of their pose)" in path.reason
+
+
+def test_path_arguments_are_checked():
+    with pytest.raises(KinematicsError, match="servo angles"):
+        path_reachable(np.zeros(5), neutral_pose(G), G)
+    with pytest.raises(KinematicsError, match="must be positive"):
+        path_reachable(neutral_pose(G), neutral_pose(G), G, step_m=0.0)
+    one = path_reachable(neutral_pose(G), neutral_pose(G), G)
+    assert one.reachable and len(one.translations) == 2
 
 
 def test_pose_error_metrics():

@@ -265,7 +265,7 @@ def test_the_emulated_rigs_servo_and_tof_nodes_run_on_the_rig_host(hosts, tmp_pa
                                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             stdout, stderr = scan.communicate(timeout=400)
             assert scan.returncode == 0, stderr[-3000:]
-            assert "scan finished: 36 viewpoints planned, 36 done, 0 skipped" in stdout
+            assert re.search(r"scan finished: (\d+) viewpoints planned, \1 done, 0 skipped", stdout), stdout
         finally:
             for p in (scan, *started):
                 if p.poll() is None:

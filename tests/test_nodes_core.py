@@ -142,7 +142,9 @@ def test_planned_arm_and_stewart_poses_put_the_probe_on_the_planned_viewpoint():
     from prospect_flow.kinematics.chain import probe_in_base
 
     rng = np.random.default_rng(3)
-    msg = point_cloud(_scene(rng), stamp_ns=5, frame_id="base")
+    camera_t, camera_r = np.array([-0.3, 0.0, 0.5]), Rotation.from_euler("y", 2.6).as_matrix()  # looking at the ball
+    msg = point_cloud((_scene(rng) - camera_t) @ camera_r, stamp_ns=5, frame_id="base")
+    to_pose(camera_t, camera_r, out=msg.pose)
     bus = InProcessBus()
     _host("planner", bus, voxel_m=0.03)
     got = _collect(bus, topics.PLAN.key)

@@ -67,7 +67,7 @@ def test_scan_view_holds_the_cloud_viewpoints_and_spectra(live_checker):
         rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
     assert rows["/world/cloud4d"] == 1 and rows["/world/viewpoints"] == 1 and rows["/world/object"] == 1
     assert rows["/spectra/calibrated"] == live_checker.done
-    assert rows["/world/arm"] == live_checker.planned
+    assert rows["/world/arm"] == 2 * live_checker.planned  # to the stand-off, then in along the probe axis
     assert rows["/tof/sensor_0"] > 0 and rows["/servo/1"] > 0
 
 

@@ -53,8 +53,8 @@ def _nan_fields(msg: Message, path: str = "") -> list[str]:
     return bad
 
 
-def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
-    """All violations in file order, and how many messages each rule looked at."""
+def check(path: str | Path) -> Report:
+    """All violations in file order, how many messages each rule looked at, the least clearance."""
     from prospect_flow.kinematics.stewart import inverse_kinematics
     from prospect_flow.rig.document import document_from_recording
 
@@ -66,6 +66,10 @@ def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
     seen: dict[int, set[str]] = defaultdict(set)
     tof_by_acq: dict[int, list[pb.ToFRanges]] = defaultdict(list)
     acquisitions: list[tuple[int, int, int]] = []
+    poses: list[tuple[str, int, int, tuple, tuple]] = []  # (topic, index, stamp, tool, platform) to check
+    paths: list[tuple[int, int, list, tuple]] = []  # arm paths: (index, stamp, tool poses, platform held)
+    occupancy_msg = None
+    arm_at = platform_at = None
 
     def flag(rule, topic, stamp, detail):
         violations.append(Violation(rule, topic, index[topic] - 1, stamp, detail))
@@ -121,8 +125,19 @@ def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
                 seen[msg.header.acquisition_id].add("raw")
             elif topic in (topics.STEWART_MEASURED.key, topics.ARM_STATE.key):
                 seen[msg.header.acquisition_id].add("pose")
+                if topic == topics.ARM_STATE.key:
+                    arm_at = from_pose(msg.pose)
+                else:
+                    platform_at = from_pose(msg.pose)
+            elif topic == topics.OCCUPANCY.key:
+                occupancy_msg = msg
+            elif topic == topics.ARM_COMMAND.key and arm_at is not None and platform_at is not None:
+                arm_path = [arm_at, *(from_pose(w) for w in msg.waypoints), from_pose(msg.target)]
+                paths.append((index[topic] - 1, env.stamp_ns, arm_path, platform_at))
             elif topic == topics.ACQUISITION.key:
                 acquisitions.append((msg.header.acquisition_id, index[topic] - 1, env.stamp_ns))
+                poses.append((topic, index[topic] - 1, env.stamp_ns, from_pose(msg.arm_pose),
+                              from_pose(msg.stewart_pose)))
                 used = list(msg.tof_distance_m)
                 for tof in tof_by_acq.get(msg.header.acquisition_id, []):
                     if list(tof.distance_m) == used and tof.lamps_on:
@@ -133,4 +148,54 @@ def check(path: str | Path) -> tuple[list[Violation], dict[str, int]]:
         if missing:
             violations.append(Violation("acquisition_complete", topics.ACQUISITION.key, i, stamp,
                                         f"acquisition {acq} has no {', '.join(sorted(missing))} sample"))
-    return violations, dict(looked)
+    least = None
+    if occupancy_msg is not None:
+        looked["clearance"], least = _clearance(occupancy_msg, geometry, poses, paths, violations)
+    return Report(violations, dict(looked), least)
+
+
+@dataclass(frozen=True, slots=True)
+class Report:
+    """What `check` found: the violations, how many messages each rule looked at, and the least
+    clearance (m) of the end effector to the logged occupancy (None: the scan logged none)."""
+
+    violations: list[Violation]
+    looked: dict[str, int]
+    min_clearance_m: float | None
+
+    def __iter__(self):  # violations, looked = check(path)
+        return iter((self.violations, self.looked))
+
+
+def _clearance(occupancy_msg, geometry, poses, paths, violations) -> tuple[int, float]:
+    """The clearance invariant, from the log alone: every acquisition (measured arm and platform poses)
+    and every commanded arm path (sampled every 5 mm, the platform as last measured) stays out of the
+    planner's logged occupancy. Its cells stand up to one cell proud of the surface the camera saw, so
+    only a negative distance (inside a cell) is a violation; the minimum (mm) is what `check` reports."""
+    from prospect_flow.kinematics.collision import EndEffectorBodies, clearance
+    from prospect_flow.kinematics.rotations import Pose
+    from prospect_flow.nodes.planner import occupancy_from_message
+    from prospect_flow.planning.motions import check_segment
+
+    occ, bodies = occupancy_from_message(occupancy_msg), EndEffectorBodies.from_geometry(geometry)
+    least = math.inf
+    for topic, i, stamp, tool, platform in poses:
+        c = clearance(occ, bodies, Pose(*tool), Pose(*platform))
+        least = min(least, c.distance_m)
+        if c.distance_m < 0:
+            violations.append(Violation("clearance", topic, i, stamp, f"the {c.describe()}"))
+    checked = len(poses)
+    for i, stamp, path, platform in paths:
+        held = Pose(*platform)
+
+        def at(t, r, held=held):
+            return clearance(occ, bodies, Pose(t, r), held).distance_m
+
+        for k in range(len(path) - 1):
+            d, f, n = check_segment(path[k], path[k + 1], at, step_m=0.005, step_rad=0.05)
+            least, checked = min(least, d), checked + n
+            if d < 0:
+                violations.append(Violation("clearance", topics.ARM_COMMAND.key, i, stamp,
+                                            f"the arm path's segment {k} comes {d * 1e3:.1f} mm into the occupancy "
+                                            f"({f:.0%} along)"))
+    return checked, least

@@ -200,11 +200,16 @@ def cmd_security_config(args) -> int:
 def cmd_check(args) -> int:
     from prospect_flow.apps.check import check
 
-    violations, looked = check(args.file)
+    report = check(args.file)
+    violations, looked = report
     for v in violations:
         print(f"prospect: check: {v}", file=sys.stderr)
     rules = ", ".join(f"{rule} {n}" for rule, n in sorted(looked.items()))
     print(f"{'FAILED' if violations else 'ok'}: {len(violations)} violation(s); checked {rules}")
+    least = report.min_clearance_m
+    if least is not None:
+        print(f"minimum clearance of the end effector to the planner's occupancy: {least * 1e3:.1f} mm "
+              "(acquisitions and arm paths; the cells read up to one cell short of the surface)")
     return 1 if violations else 0
 
 

@@ -1,4 +1,5 @@
-"""Kinematics: Stewart platform (IK, FK, workspace, servo ticks), ToF surface normal, pose metrics.
+"""Kinematics: Stewart platform (IK, FK, workspace, servo ticks), ToF surface normal, pose metrics,
+end-effector clearance to the object (coal).
 
 The names below are re-exported lazily (PEP 562): importing one submodule, such as the Stewart
 geometry a scan document needs, does not import the others (scipy's metrics, the ToF fits). The arm
@@ -8,6 +9,10 @@ model (pinocchio) lives in :mod:`prospect_flow.kinematics.arm`.
 from prospect_flow._lazy import lazy_exports
 
 _EXPORTS = {
+    "Clearance": "prospect_flow.kinematics.collision",
+    "EndEffectorBodies": "prospect_flow.kinematics.collision",
+    "ObjectOccupancy": "prospect_flow.kinematics.collision",
+    "clearance": "prospect_flow.kinematics.collision",
     "PoseErrorStats": "prospect_flow.kinematics.metrics",
     "pose_error_stats": "prospect_flow.kinematics.metrics",
     "position_rmse": "prospect_flow.kinematics.metrics",

@@ -1,8 +1,9 @@
 """Arm kinematics with pinocchio: UR3 model, FK, damped least-squares IK with joint limits, reachability,
 and a coal collision check of the arm links against an object's convex hull.
 
-The only module of the package that imports pinocchio and coal. The tool frame is the Stewart base,
-a fixed offset from the arm flange (``tool0``). The end effector itself has no collision geometry.
+The only module of the package that imports pinocchio (coal: here and in kinematics.collision). The
+tool frame is the Stewart base, a fixed offset from the arm flange (``tool0``). The end effector's own
+collision geometry is kinematics.collision's.
 """
 
 from __future__ import annotations

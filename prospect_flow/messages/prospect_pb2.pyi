@@ -34,6 +34,8 @@ class DropReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     DROP_NONE: _ClassVar[DropReason]
     DROP_STEWART_UNREACHABLE: _ClassVar[DropReason]
+    DROP_COLLISION: _ClassVar[DropReason]
+    DROP_PATH_BLOCKED: _ClassVar[DropReason]
 
 class ScanState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -103,6 +105,8 @@ SPECTRUM_DARK: SpectrumKind
 SPECTRUM_WHITE: SpectrumKind
 DROP_NONE: DropReason
 DROP_STEWART_UNREACHABLE: DropReason
+DROP_COLLISION: DropReason
+DROP_PATH_BLOCKED: DropReason
 SCAN_UNKNOWN: ScanState
 SCAN_STARTED: ScanState
 SCAN_REFERENCES: ScanState
@@ -413,6 +417,24 @@ class Viewpoint(_message.Message):
     drop: DropReason
     approach: _containers.RepeatedCompositeFieldContainer[_Pose_pb2.Pose]
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., index: _Optional[int] = ..., surface_point: _Optional[_Union[_Point3_pb2.Point3, _Mapping]] = ..., normal: _Optional[_Union[_Vector3_pb2.Vector3, _Mapping]] = ..., probe_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., arm_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., stewart_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., feasible: _Optional[bool] = ..., detail: _Optional[str] = ..., drop: _Optional[_Union[DropReason, str]] = ..., approach: _Optional[_Iterable[_Union[_Pose_pb2.Pose, _Mapping]]] = ...) -> None: ...
+
+class Occupancy(_message.Message):
+    __slots__ = ("header", "resolution_m", "cells", "has_table", "table_z_m", "margin_m", "clearance_m")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    RESOLUTION_M_FIELD_NUMBER: _ClassVar[int]
+    CELLS_FIELD_NUMBER: _ClassVar[int]
+    HAS_TABLE_FIELD_NUMBER: _ClassVar[int]
+    TABLE_Z_M_FIELD_NUMBER: _ClassVar[int]
+    MARGIN_M_FIELD_NUMBER: _ClassVar[int]
+    CLEARANCE_M_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    resolution_m: float
+    cells: NdArray
+    has_table: bool
+    table_z_m: float
+    margin_m: float
+    clearance_m: float
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., resolution_m: _Optional[float] = ..., cells: _Optional[_Union[NdArray, _Mapping]] = ..., has_table: _Optional[bool] = ..., table_z_m: _Optional[float] = ..., margin_m: _Optional[float] = ..., clearance_m: _Optional[float] = ...) -> None: ...
 
 class ViewpointPlan(_message.Message):
     __slots__ = ("header", "mode", "voxel_m", "scan_distance_m", "viewpoints", "coverage")

@@ -2,7 +2,8 @@
 
 A move from one viewpoint to the next goes through via poses of the arm's tool frame (the Stewart
 base, z toward the object): back off along the current probe axis to `standoff_m`, transit to the
-next viewpoint's stand-off, come in along its axis. If that transit is not clear, the path rises to
+next viewpoint's stand-off, where the platform takes the next viewpoint's pose, then come in along
+its axis (the sequencer's two arm moves around the platform's). If that transit is not clear, the path rises to
 `safe_z_m` (above the object) for the transit instead. Every segment is checked at a step of at most
 `step_m` of translation and `step_rad` of rotation by `clearance(translation, rotation) -> m` (the end
 effector's and arm's distance to the object and the table); a path is kept only if it stays at least
@@ -22,7 +23,7 @@ import numpy as np
 
 from prospect_flow.errors import ConfigError
 
-__all__ = ["MotionConfig", "PathCheck", "check_segment", "safe_path"]
+__all__ = ["MotionConfig", "PathCheck", "Route", "check_segment", "route", "safe_path"]
 
 Pose = tuple[np.ndarray, np.ndarray]  # translation (3,) m, rotation (3, 3), arm base frame
 Clearance = Callable[[np.ndarray, np.ndarray], float]
@@ -98,11 +99,15 @@ def _backed_off(pose: Pose, distance: float) -> Pose:
 
 
 def safe_path(
-    previous: Pose | None, target: Pose, *, clearance: Clearance, config: MotionConfig, top_z_m: float
+    previous: Pose | None, target: Pose, *, clearance: Clearance, config: MotionConfig, top_z_m: float,
+    arriving: Clearance | None = None,
 ) -> tuple[list[Pose], PathCheck] | None:
-    """Via poses (before `target`) of a clear path from `previous` (None: the arm comes from above, out
-    of the object's space), and the check of it; None if neither the direct nor the high transit is clear.
-    `top_z_m`: the object's highest point (arm base frame), for the default transit height."""
+    """Via poses (before `target`, the last one its stand-off) of a clear path from `previous` (None:
+    the arm comes from above, out of the object's space), and the check of it; None if neither the
+    direct nor the high transit is clear. `top_z_m`: the tool height that clears the object, for the
+    default transit height. `clearance` checks the path to the stand-off, `arriving` (default the same)
+    the stand-off itself and the final approach: the platform takes the target's pose at the stand-off."""
+    arriving = arriving or clearance
     safe_z = config.safe_z_m if config.safe_z_m is not None else top_z_m + config.standoff_m
     approach = _backed_off(target, config.standoff_m)
     candidates: list[list[Pose]] = []
@@ -116,9 +121,59 @@ def safe_path(
     else:
         start = None
         candidates.append([(np.array([*approach[0][:2], max(safe_z, approach[0][2])]), approach[1]), approach])
+    final = _check([approach, target], arriving, config)  # the same for every candidate
+    if final.min_clearance_m < config.clearance_m:
+        return None
     for via in candidates:
-        poses = [start, *via, target] if start is not None else [*via, target]
+        poses = [start, *via] if start is not None else via
         check = _check(poses, clearance, config)
         if check.min_clearance_m >= config.clearance_m:
-            return via, check
+            worst = check if check.min_clearance_m <= final.min_clearance_m else final
+            return via, PathCheck(worst.min_clearance_m, worst.segment, worst.fraction, check.checked + final.checked)
     return None
+
+
+@dataclass(frozen=True, slots=True)
+class Route:
+    """The viewpoints in visiting order with the via poses into each: ``order`` (K,) indices of the
+    viewpoints kept, ``paths`` their via poses (before the viewpoint's own pose), ``blocked`` the
+    indices no clear path reaches (with the closest approach of the best candidate, m)."""
+
+    order: tuple[int, ...]
+    paths: tuple[tuple[Pose, ...], ...]
+    blocked: tuple[tuple[int, float], ...]
+    checked: int  # poses checked along all paths
+
+
+def route(
+    tool_poses: Sequence[Pose],
+    clearance_at: Callable[[int, np.ndarray, np.ndarray], float],
+    *,
+    config: MotionConfig,
+    top_z_m: float,
+    order: Sequence[int] | None = None,
+) -> Route:
+    """Connect the viewpoints (their arm tool poses) in `order` (default: as given) with safe paths.
+
+    `clearance_at(k, translation, rotation)`: the clearance (m) with the tool there while the platform
+    holds viewpoint k's pose (the pose it settled at, for the move away from k; -1 before the first,
+    the neutral pose); at the stand-off the platform takes the next viewpoint's pose for the approach.
+    A viewpoint no clear path reaches from the last one kept is blocked and skipped."""
+    sequence = list(range(len(tool_poses))) if order is None else [int(i) for i in order]
+    kept: list[int] = []
+    paths: list[tuple[Pose, ...]] = []
+    blocked: list[tuple[int, float]] = []
+    checked = 0
+    for i in sequence:
+        previous = kept[-1] if kept else -1
+        start = tool_poses[previous] if kept else None
+        found = safe_path(start, tool_poses[i], clearance=lambda t, r, k=previous: clearance_at(k, t, r),
+                          arriving=lambda t, r, k=i: clearance_at(k, t, r), config=config, top_z_m=top_z_m)
+        if found is None:
+            blocked.append((i, -math.inf))
+            continue
+        via, check = found
+        checked += check.checked
+        kept.append(i)
+        paths.append(tuple(via))
+    return Route(tuple(kept), tuple(paths), tuple(blocked), checked)

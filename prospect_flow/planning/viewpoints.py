@@ -13,6 +13,14 @@ i.e. toward the object) and T is the platform origin in it. With that convention
 pose (R = I) looks straight down −up, and the paper's R_stew (z ∥ n in the arm frame) is
 F·R_stew·F with F = diag(1, −1, −1). Algorithm 1 keeps T_stew = −arm offset for every
 viewpoint, so the platform translation is always its home translation.
+
+Collisions. Given an occupancy of what the camera saw (kinematics.collision, arm base frame), a
+viewpoint whose end effector, at its planned tool and Stewart poses, comes closer than
+`PlanConfig.clearance_m` to the object or the table is rolled about its probe axis: the whole end
+effector turns rigidly about the ray from the fiber tip, which the symmetric acceptance cone allows.
+The Stewart pose (so its reachability) and the probe ray stay as planned; the tool frame leaves
+z ∥ up. The smallest roll that clears wins (+30°, −30°, +60°, …, 180° for 12 steps); a viewpoint no
+roll clears is dropped as a collision.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from prospect_flow.runtime.config import config_from_mapping
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator, footprint_area
 
 if TYPE_CHECKING:
+    from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy
     from prospect_flow.kinematics.stewart import StewartGeometry, StewartIK
 
 __all__ = [
@@ -65,6 +74,7 @@ class PlanMode(enum.Enum):
 
 class DropReason(enum.Enum):
     UNREACHABLE = "stewart-unreachable"
+    COLLISION = "collision"  # closer than the clearance to the object or the table at every roll
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +94,8 @@ class PlanConfig:
     # pose (horns horizontal, z = 87.277 mm) rounded to 10 µm. Not derived from the geometry passed to
     # plan_viewpoints, so plans stay as they are: a rig with other rods or anchors sets its own.
     stewart_home_m: tuple[float, float, float] = (0.0, 0.0, 0.08728)
+    clearance_m: float = 0.005  # end effector to the object or table (only with an occupancy)
+    roll_steps: int = 12  # rolls about the probe axis tried, 360° / roll_steps apart
 
     def __post_init__(self) -> None:
         for key in ("voxel_size_m", "scan_distance_m"):
@@ -101,6 +113,10 @@ class PlanConfig:
             raise ConfigError(f"up: expected a non-zero [x, y, z], got {self.up}")
         if len(self.arm_offset_m) != 3 or len(self.stewart_home_m) != 3:
             raise ConfigError("arm_offset_m/stewart_home_m: expected [x, y, z] in metres")
+        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise ConfigError(f"clearance_m: must be ≥ 0 m, got {self.clearance_m}")
+        if self.roll_steps < 1:
+            raise ConfigError(f"roll_steps: must be ≥ 1 (1: no roll), got {self.roll_steps}")
 
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "plan") -> PlanConfig:
@@ -131,7 +147,7 @@ class ViewpointPlan:
     tips: np.ndarray  # (V, 3) probe tip (viewpoint), cloud frame
     probe_axes: np.ndarray  # (V, 3) unit direction the probe looks along, cloud frame
     arm_positions_m: np.ndarray  # (V, 3) arm point, arm-base frame
-    arm_rotations: np.ndarray  # (V, 3, 3) arm frame, arm-base frame (z ∥ up)
+    arm_rotations: np.ndarray  # (V, 3, 3) arm frame, arm-base frame (z ∥ up unless rolled)
     stewart_offsets_m: np.ndarray  # (V, 3) paper's T_stew = viewpoint − arm point, cloud frame
     stewart_translations_m: np.ndarray  # (V, 3) kinematics convention (module docstring)
     stewart_rotations: np.ndarray  # (V, 3, 3) kinematics convention
@@ -140,6 +156,7 @@ class ViewpointPlan:
     footprint_area_m2: float
     covered: np.ndarray  # (N,) bool over the planning cloud
     coverage: float  # fraction of the cloud inside at least one footprint
+    rolls_rad: np.ndarray  # (V,) roll about the probe axis that cleared the object (0: as planned)
 
     def __len__(self) -> int:
         return int(self.indices.size)
@@ -172,6 +189,8 @@ def plan_viewpoints(
     config: PlanConfig | None = None,
     camera_to_base: np.ndarray | None = None,
     reachable: ReachabilityFn | None = None,
+    occupancy: ObjectOccupancy | None = None,
+    bodies: EndEffectorBodies | None = None,
 ) -> ViewpointPlan:
     """Algorithm 1 over a clean object cloud (N, 3) m in the camera frame.
 
@@ -179,7 +198,10 @@ def plan_viewpoints(
     `camera_to_base` (4, 4) maps camera-frame points to the arm base (default identity);
     `reachable(translations (V, 3), rotations (V, 3, 3)) -> (V,) bool` judges Stewart poses
     (default: the inverse kinematics of `geometry`). Every viewpoint's platform translation is
-    `config.stewart_home_m` (see PlanConfig).
+    `config.stewart_home_m` (see PlanConfig). With an `occupancy` (arm base frame) viewpoints closer
+    than `config.clearance_m` are rolled or dropped (module docstring); `bodies`: the end effector
+    (default: built from `geometry` and the PROSPECT ToF layout), with its horns and rods wherever
+    the inverse kinematics of `geometry` gives the servo angles.
     """
     import open3d as o3d
 
@@ -214,29 +236,51 @@ def plan_viewpoints(
         stewart_rot = np.broadcast_to(np.eye(3), (down.shape[0], 3, 3)).copy()
     stewart_t = np.broadcast_to(np.asarray(cfg.stewart_home_m, dtype=np.float64), down.shape).copy()
 
+    ik = None
     if reachable is None:
-        result = _stewart_ik(stewart_t, stewart_rot, geometry)
-        ok, legs = np.asarray(result.reachable), _leg_reasons(result)
+        ik = _stewart_ik(stewart_t, stewart_rot, geometry)
+        ok, legs = np.asarray(ik.reachable), _leg_reasons(ik)
     else:
         ok, legs = np.asarray(reachable(stewart_t, stewart_rot)), {}
     if ok.shape != (down.shape[0],) or ok.dtype != bool:
         raise PlanningError(
             f"reachable() must return a ({down.shape[0]},) bool mask, got {ok.dtype} {ok.shape}"
         )
+    ok = ok.copy()  # collisions clear more of it
     tilt = np.arccos(np.clip(stewart_rot[:, 2, 2], -1.0, 1.0))
-    dropped = tuple(
+    dropped = [
         DroppedViewpoint(
             int(i),
             DropReason.UNREACHABLE,
             f"Stewart pose unreachable (tilt {tilt[i]:.3f} rad)" + (f": {legs[i]}" if i in legs else ""),
         )
         for i in np.flatnonzero(~ok)
-    )
+    ]
+    arm_b = arm_points @ rot_cb.T + trans_cb
+    arm_rot_b = np.broadcast_to(rot_cb @ rot_arm, (down.shape[0], 3, 3)).copy()
+    offsets = tips - arm_points
+    rolls = np.zeros(down.shape[0])
+    if occupancy is not None:
+        if ik is None:
+            ik = _stewart_ik(stewart_t, stewart_rot, geometry)  # the servo angles of the horns and rods
+        clear = _ClearanceCheck(occupancy, bodies, geometry, cfg, ik)
+        for i in np.flatnonzero(ok):
+            found = clear.roll(int(i), arm_b[i], arm_rot_b[i], stewart_t[i], stewart_rot[i],
+                               rot_cb @ tips[i] + trans_cb, rot_cb @ look[i])
+            if isinstance(found, str):
+                ok[i] = False
+                dropped.append(DroppedViewpoint(int(i), DropReason.COLLISION, found))
+            elif found[0] != 0.0:
+                rolls[i], arm_b[i], arm_rot_b[i] = found
+                offsets[i] = tips[i] - rot_cb.T @ (arm_b[i] - trans_cb)
+        dropped.sort(key=lambda d: d.index)
     kept = np.flatnonzero(ok).astype(np.int64)
     if kept.size == 0:
+        collided = sum(d.reason is DropReason.COLLISION for d in dropped)
         raise PlanningError(
-            f"all {down.shape[0]} viewpoints were dropped as unreachable: check the Stewart "
-            "geometry/home pose, or the cloud's up direction (plan.up)"
+            f"all {down.shape[0]} viewpoints were dropped ({len(dropped) - collided} unreachable, "
+            f"{collided} closer than {cfg.clearance_m * 1e3:g} mm to the object): check the Stewart "
+            "geometry/home pose, the cloud's up direction (plan.up) or the clearance (plan.clearance_m)"
         )
 
     depth = cfg.cone_depth_m
@@ -252,17 +296,58 @@ def plan_viewpoints(
         normals=normals[kept],
         tips=tips[kept],
         probe_axes=look[kept],
-        arm_positions_m=arm_points[kept] @ rot_cb.T + trans_cb,
-        arm_rotations=np.broadcast_to(rot_cb @ rot_arm, (kept.size, 3, 3)).copy(),
-        stewart_offsets_m=(tips - arm_points)[kept],
+        arm_positions_m=arm_b[kept],
+        arm_rotations=arm_rot_b[kept],
+        stewart_offsets_m=offsets[kept],
         stewart_translations_m=stewart_t[kept],
         stewart_rotations=stewart_rot[kept],
-        dropped=dropped,
+        dropped=tuple(dropped),
         cone_depth_m=depth,
         footprint_area_m2=float(footprint_area(cfg.scan_distance_m, na=cfg.na)),
         covered=covered,
         coverage=float(covered.mean()),
+        rolls_rad=rolls[kept],
     )
+
+
+class _ClearanceCheck:
+    """Clearance of one viewpoint's end effector, and the smallest roll about its probe axis that clears it."""
+
+    def __init__(self, occupancy: ObjectOccupancy, bodies: EndEffectorBodies | None, geometry: StewartGeometry,
+                 cfg: PlanConfig, ik: StewartIK | None) -> None:
+        from prospect_flow.kinematics import collision
+
+        self._clearance = collision.clearance
+        self._occupancy = occupancy
+        self._bodies = bodies if bodies is not None else collision.EndEffectorBodies.from_geometry(geometry)
+        self._limit = cfg.clearance_m
+        self._ik = ik
+        step = 2.0 * math.pi / cfg.roll_steps  # +1, -1, +2, -2, ... steps; each angle once
+        self._rolls = [k * sign * step for k in range(1, cfg.roll_steps // 2 + 1) for sign in (1, -1)
+                       if not (sign < 0 and 2 * k == cfg.roll_steps)]
+
+    def roll(self, i: int, arm_t: np.ndarray, arm_r: np.ndarray, stewart_t: np.ndarray, stewart_r: np.ndarray,
+             tip: np.ndarray, axis: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | str:
+        """(roll rad, arm point, arm frame rotation) of viewpoint i's smallest clearing roll about the
+        probe ray (`tip`, unit `axis`; arm base frame), else why none clears it."""
+        from prospect_flow.kinematics.rotations import Pose, rotvec_to_matrix
+
+        platform = Pose(stewart_t, stewart_r)
+        angles = None
+        if self._ik is not None and bool(self._ik.reachable[i]):
+            angles = self._ik.angles[i]
+        tool_r = arm_r @ _FLIP  # the planner's arm frame → the tool (Stewart base) frame
+        planned = None
+        for roll in (0.0, *self._rolls):
+            turn = rotvec_to_matrix(roll * axis)
+            t, r = tip + turn @ (arm_t - tip), turn @ tool_r
+            got = self._clearance(self._occupancy, self._bodies, Pose(t, r), platform, angles, horizon_m=self._limit)
+            if got.distance_m >= self._limit:
+                return roll, t, r @ _FLIP
+            if planned is None:
+                planned = got
+        tried = f"{len(self._rolls) + 1} rolls about the probe axis" if self._rolls else "no roll"
+        return f"{planned.describe()} (clearance {self._limit * 1e3:g} mm; {tried} tried)"
 
 
 def plan_from_raw(

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,7 @@ __all__ = ["ABLATIONS", "AblationComparison", "AblationResult", "ModeScan", "Til
 BASELINE = "normal"
 ABLATIONS = ("three-axis", "no-rotation")
 FULL_VOXEL_M = 0.05  # paper: sparse scans at 5 cm
-QUICK_VOXEL_M = 0.08
+QUICK_VOXEL_M = 0.06  # enough viewpoints survive the clearance check with the probe held vertical
 NORMAL_RADIUS_M = 0.01
 NORMAL_MAX_NN = 30
 TILT_EDGES_DEG = (0.0, 15.0, 30.0, 45.0, 60.0, 90.0)
@@ -42,11 +42,12 @@ class ModeScan:
     mode: str
     recording: Path
     planned: int  # feasible viewpoints
-    dropped: int  # viewpoints the planner dropped (Stewart pose unreachable)
+    dropped: int  # viewpoints the planner dropped, for any reason (`drops`)
     done: int
     skipped: int  # by the sequencer
     observed_fraction: float  # of the object cloud
     truth_sam_mean: float  # mean SAM (rad) to the true reflectance of the nearest surface sample, common points
+    drops: dict[str, int] = field(default_factory=dict)  # "DROP_COLLISION" -> how many
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,7 +117,8 @@ def run_ablation(
     common = np.all([c.observed for c in clouds.values()], axis=0)
     mode_scans = tuple(
         ModeScan(mode, r.recording, r.planned, sum(n for k, n in r.reasons.items() if k.startswith("planner:")),
-                 r.done, r.skipped, r.observed_fraction, _nanmean(sam(clouds[mode].reflectance[common], truth[common])))
+                 r.done, r.skipped, r.observed_fraction, _nanmean(sam(clouds[mode].reflectance[common], truth[common])),
+                 {k.removeprefix("planner: "): n for k, n in r.reasons.items() if k.startswith("planner:")})
         for mode, r in zip((BASELINE, *ABLATIONS), scans, strict=True)
     )
     tilt = tilt_from_vertical(base.points)
@@ -183,11 +185,12 @@ def format_ablation(result: AblationResult) -> str:
         f"ablation: boulder, seed {result.seed}, viewpoint voxel {result.voxel_m:g} m, "
         f"{result.n_points} object-cloud points",
         f"  {'mode':<12} {'planned':>7} {'dropped':>7} {'done':>5} {'skipped':>7} {'observed':>9} "
-        f"{f'SAM to truth ({result.n_common} common points)':>36}",
+        f"{f'SAM to truth ({result.n_common} common points)':>36}   dropped because",
     ]
     for s in result.scans:
+        why = ", ".join(f"{n} {k.removeprefix('DROP_').lower().replace('_', ' ')}" for k, n in sorted(s.drops.items()))
         lines.append(f"  {s.mode:<12} {s.planned:>7} {s.dropped:>7} {s.done:>5} {s.skipped:>7} "
-                     f"{s.observed_fraction:>9.3f} {s.truth_sam_mean:>36.4f}")
+                     f"{s.observed_fraction:>9.3f} {s.truth_sam_mean:>36.4f}   {why or '-'}")
     lines += ["", "SAM to normal matching per point (rad)    sim: mean    σ      range  points | paper: mean    σ   "
               "range"]
     for c in result.comparisons:

@@ -2,7 +2,8 @@
 
 Modules, each importing only those above it: ``failures`` (why a leg fails), ``servos`` (angle ⇄
 tick mapping), ``config`` (the ``[stewart]`` table), ``geometry`` (StewartGeometry, the published
-one), ``ik``, ``fk``, ``reach`` (the workspace). Every function takes the geometry explicitly:
+one), ``_rods`` (the rod-end, rod–rod and rod–plate checks), ``ik``, ``fk``, ``reach`` (the
+workspace), ``path`` (continuity of a straight move). Every function takes the geometry explicitly:
 ``StewartGeometry.prospect()`` is the published PROSPECT one.
 """
 
@@ -29,6 +30,8 @@ _EXPORTS = {
     "TICKS_CENTRE": "prospect_flow.kinematics.stewart.servos",
     "TICKS_PER_REV": "prospect_flow.kinematics.stewart.servos",
     "ServoCalibration": "prospect_flow.kinematics.stewart.servos",
+    "StewartPath": "prospect_flow.kinematics.stewart.path",
+    "path_reachable": "prospect_flow.kinematics.stewart.path",
     "PoseBox": "prospect_flow.kinematics.stewart.reach",
     "WorkspaceReport": "prospect_flow.kinematics.stewart.reach",
     "workspace": "prospect_flow.kinematics.stewart.reach",

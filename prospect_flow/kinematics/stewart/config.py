@@ -3,8 +3,11 @@
 Lengths in metres. Every ``*_deg`` angle may be given in radians as ``*_rad`` instead (not both). The
 anchors are given either explicitly (``base_anchors_m``, ``platform_anchors_m``, ``beta_deg``) or as
 the paper's parameters (``base_radius_m``, ``platform_radius_m``, ``theta_b_deg``, ``theta_p_deg``,
-optionally ``base_anchor_z_m``, ``platform_anchor_z_m``). A key left out is None here;
-:meth:`StewartGeometry.from_mapping` fills it with the published PROSPECT value.
+optionally ``base_anchor_z_m``, ``platform_anchor_z_m``). The physical limits: the rod ends'
+misalignment at the horn and at the platform (``*_joint_max_misalignment_deg``), the platform pins'
+axes (``platform_joint_axes``, platform frame), the rods' radius (``rod_radius_m``) and the platform
+plate's (``platform_plate_radius_m``). A key left out is None here; :meth:`StewartGeometry.from_mapping`
+fills it with the published PROSPECT value.
 """
 
 from __future__ import annotations
@@ -37,7 +40,16 @@ Ints = int | tuple[int, int, int, int, int, int]  # one value for every servo, o
 _EXPLICIT_KEYS = ("base_anchors_m", "platform_anchors_m", "beta_deg")
 _PARAMETRIC_KEYS = ("base_radius_m", "platform_radius_m", "theta_b_deg", "theta_p_deg")
 _ANCHOR_Z_KEYS = ("base_anchor_z_m", "platform_anchor_z_m")
-_ANGLES = ("servo_min", "servo_max", "beta", "theta_b", "theta_p")
+_ANGLES = (
+    "servo_min",
+    "servo_max",
+    "beta",
+    "theta_b",
+    "theta_p",
+    "horn_joint_max_misalignment",
+    "platform_joint_max_misalignment",
+)
+_MISALIGNMENTS = ("horn_joint_max_misalignment", "platform_joint_max_misalignment")
 
 
 def _shown(value: object) -> object:
@@ -111,12 +123,32 @@ class StewartTable:
     theta_p_rad: float | None = None
     base_anchor_z_m: float | None = None
     platform_anchor_z_m: float | None = None
+    horn_joint_max_misalignment_deg: float | None = None  # rod vs the horn pin's normal plane
+    horn_joint_max_misalignment_rad: float | None = None
+    platform_joint_max_misalignment_deg: float | None = None  # rod vs the platform pin's normal plane
+    platform_joint_max_misalignment_rad: float | None = None
+    platform_joint_axes: Rows6 | None = None  # platform frame; None: parallel to the servo shafts
+    rod_radius_m: float | None = None
+    platform_plate_radius_m: float | None = None  # None: computed from the platform anchors
     servos: ServoTable | None = None
 
     def __post_init__(self) -> None:
         for name in _ANGLES:
             if getattr(self, f"{name}_deg") is not None and getattr(self, f"{name}_rad") is not None:
                 raise ConfigError(f"{name}_rad: give {name}_deg or {name}_rad, not both")
+        for name in _MISALIGNMENTS:
+            deg, rad = getattr(self, f"{name}_deg"), getattr(self, f"{name}_rad")
+            if deg is not None and not 0.0 < deg <= 90.0:
+                raise ConfigError(f"{name}_deg: expected 0 < angle <= 90 (degrees), got {deg!r}")
+            if rad is not None and not 0.0 < rad <= math.pi / 2.0:
+                raise ConfigError(f"{name}_rad: expected 0 < angle <= π/2 (radians), got {rad!r}")
+        for name in ("rod_radius_m", "platform_plate_radius_m"):
+            value = getattr(self, name)
+            if value is not None and value < 0.0:
+                raise ConfigError(f"{name}: expected a radius >= 0 m, got {value!r}")
+        for i, axis in enumerate(self.platform_joint_axes or ()):
+            if not any(axis):
+                raise ConfigError(f"platform_joint_axes[{i}]: expected a non-zero direction, got {list(axis)!r}")
         explicit = self._given(_EXPLICIT_KEYS)
         parametric = self._given(_PARAMETRIC_KEYS)
         z_keys = self._given(_ANCHOR_Z_KEYS)
@@ -166,6 +198,16 @@ class StewartTable:
     def servo_max(self) -> float | None:
         """The servo window's upper end in rad, None if not given."""
         return _radians(self.servo_max_deg, self.servo_max_rad)
+
+    @property
+    def horn_joint_max_misalignment(self) -> float | None:
+        """The horn rod ends' misalignment limit in rad, None if not given."""
+        return _radians(self.horn_joint_max_misalignment_deg, self.horn_joint_max_misalignment_rad)
+
+    @property
+    def platform_joint_max_misalignment(self) -> float | None:
+        """The platform rod ends' misalignment limit in rad, None if not given."""
+        return _radians(self.platform_joint_max_misalignment_deg, self.platform_joint_max_misalignment_rad)
 
     def to_mapping(self) -> dict:
         """The table as plain TOML-ready values (keys left out where None)."""

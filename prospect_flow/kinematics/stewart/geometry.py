@@ -1,8 +1,14 @@
-"""Stewart platform geometry (anchors, horn directions, lengths, servo window), the published one, its config.
+"""Stewart platform geometry (anchors, horn directions, lengths, servo window, joint and interference
+limits), the published one, its config.
 
 Frames: the base frame has its origin at the servo-axis plane centre, z towards the platform; the
 platform frame has its origin at the platform centre, z along the probe. A pose is the platform frame
 in the base frame: translation T (absolute z, metres) and rotation R = Rz(ψ) Ry(θ) Rx(φ).
+
+Each rod ends in a rod-end ball joint on a pin at both ends: at the horn the pin is parallel to the
+servo shaft (the axis the horn turns about, (−sin β, cos β, 0) in the base frame), at the platform it
+is ``platform_joint_axes`` (platform frame). Turning about its pin is free; the misalignment — the
+angle between the rod and the pin's normal plane — is bounded by the rod end.
 """
 
 from __future__ import annotations
@@ -39,6 +45,11 @@ _PROSPECT_BETA_DEG = (180.0, 0.0, 300.0, 120.0, 60.0, 240.0)
 _PROSPECT_HORN_MM = 40.0
 _PROSPECT_ROD_MM = 100.0
 _PROSPECT_WINDOW_DEG = (-50.0, 90.0)  # servo window used on the hardware
+# M3 rod ends, igus igubal KBRM-03: pivot angle α = 30° either way, ball eye ⌀13 mm
+# (igus catalogue, igus.eu/product/160); the same part at both ends of every rod.
+_PROSPECT_MISALIGNMENT_DEG = 30.0
+_ROD_END_EYE_RADIUS_MM = 6.5  # the default plate stops short of the anchors' eyes by this
+_PROSPECT_ROD_RADIUS_MM = 2.5  # M3 turnbuckle rod, 4 mm across, + 0.5 mm clearance
 
 
 def _mirror_and_rotate(first: ArrayLike) -> np.ndarray:
@@ -54,12 +65,19 @@ def _mirror_and_rotate(first: ArrayLike) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class StewartGeometry:
-    """Anchors (m), horn directions β (rad), horn and rod lengths (m), servo window (rad).
+    """Anchors (m), horn directions β (rad), horn and rod lengths (m), servo window (rad), physical limits.
 
     ``base_anchors`` (6, 3) are the servo-axis points B_i in the base frame; ``platform_anchors``
     (6, 3) the rod ball joints P_i in the platform frame; β_i the angle of servo i's plane of
     rotation with the x axis. ``neutral_height`` (m) is the platform z with every horn horizontal,
     computed when not given.
+
+    Limits (module docstring): ``horn_joint_max_misalignment`` and ``platform_joint_max_misalignment``
+    (rad) bound the rod ends' misalignment; ``platform_joint_axes`` (6, 3) are the platform pins'
+    directions in the platform frame (any length; default parallel to the servo shafts, so every
+    rod end sits centred in the neutral pose). Each rod is a cylinder of ``rod_radius`` (m) from horn
+    tip to P_i; the platform plate a disk of ``plate_radius`` (m) in the platform frame's z = 0 plane,
+    by default reaching to the KBRM-03 eyes at the anchors (their smallest radius less 6.5 mm).
     """
 
     base_anchors: np.ndarray
@@ -71,6 +89,11 @@ class StewartGeometry:
     servo_max: float = math.radians(_PROSPECT_WINDOW_DEG[1])
     neutral_height: float | None = None
     servos: ServoCalibration | None = None
+    horn_joint_max_misalignment: float = math.radians(_PROSPECT_MISALIGNMENT_DEG)
+    platform_joint_max_misalignment: float = math.radians(_PROSPECT_MISALIGNMENT_DEG)
+    platform_joint_axes: np.ndarray | None = None
+    rod_radius: float = _PROSPECT_ROD_RADIUS_MM * 1e-3
+    plate_radius: float | None = None
 
     def __post_init__(self) -> None:
         b = frozen_array(self.base_anchors)
@@ -111,6 +134,29 @@ class StewartGeometry:
             object.__setattr__(self, "neutral_height", float(self.neutral_height))
         if self.servos is None:
             object.__setattr__(self, "servos", ServoCalibration.for_window(self.servo_min, self.servo_max))
+        self._check_limits()
+
+    def _check_limits(self) -> None:
+        for name in ("horn_joint_max_misalignment", "platform_joint_max_misalignment"):
+            limit = float(getattr(self, name))
+            if not 0.0 < limit <= math.pi / 2.0:
+                raise KinematicsError(f"{name} must satisfy 0 < limit <= π/2 rad, got {limit}")
+            object.__setattr__(self, name, limit)
+        if self.platform_joint_axes is None:
+            axes = np.stack([-np.sin(self.beta), np.cos(self.beta), np.zeros(N_LEGS)], axis=-1)
+        else:
+            axes = np.asarray(self.platform_joint_axes, dtype=float)
+        if axes.shape != (N_LEGS, 3) or not np.all(np.isfinite(axes)) or np.any(~np.any(axes, axis=-1)):
+            raise KinematicsError(f"platform joint axes must be 6 finite non-zero 3-vectors, got {axes.tolist()}")
+        object.__setattr__(self, "platform_joint_axes", frozen_array(axes))
+        if self.plate_radius is None:
+            anchor_radius = float(np.min(np.hypot(self.platform_anchors[:, 0], self.platform_anchors[:, 1])))
+            object.__setattr__(self, "plate_radius", max(0.0, anchor_radius - _ROD_END_EYE_RADIUS_MM * 1e-3))
+        for name in ("rod_radius", "plate_radius"):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value >= 0.0):
+                raise KinematicsError(f"{name} must be a finite radius >= 0 m, got {value}")
+            object.__setattr__(self, name, value)
 
     def _horns_horizontal_height(self) -> float:
         tips = self.base_anchors + self.horn_length * np.stack(
@@ -147,11 +193,17 @@ class StewartGeometry:
         servo_max: float = math.radians(_PROSPECT_WINDOW_DEG[1]),
         neutral_height: float | None = None,
         servos: ServoCalibration | None = None,
+        horn_joint_max_misalignment: float = math.radians(_PROSPECT_MISALIGNMENT_DEG),
+        platform_joint_max_misalignment: float = math.radians(_PROSPECT_MISALIGNMENT_DEG),
+        platform_joint_axes: ArrayLike | None = None,
+        rod_radius: float = _PROSPECT_ROD_RADIUS_MM * 1e-3,
+        plate_radius: float | None = None,
     ) -> StewartGeometry:
         """Geometry as the paper parametrises it: radii (m), pair angles θ_b, θ_p (rad), l_h, l_a (m).
 
         Three anchor pairs centred at -90°, 30°, 150°; within a pair the two anchors are θ apart and
-        the horns point away from each other (β = centre ∓ 90°), like the PROSPECT hardware.
+        the horns point away from each other (β = centre ∓ 90°), like the PROSPECT hardware. The
+        limits are those of the class.
         """
         centres = np.radians([-90.0, -90.0, 30.0, 30.0, 150.0, 150.0])
         side = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
@@ -181,6 +233,11 @@ class StewartGeometry:
             servo_max=servo_max,
             neutral_height=neutral_height,
             servos=servos,
+            horn_joint_max_misalignment=horn_joint_max_misalignment,
+            platform_joint_max_misalignment=platform_joint_max_misalignment,
+            platform_joint_axes=None if platform_joint_axes is None else np.asarray(platform_joint_axes),
+            rod_radius=rod_radius,
+            plate_radius=plate_radius,
         )
 
     @classmethod
@@ -207,6 +264,16 @@ class StewartGeometry:
         servo_min = published.servo_min if table.servo_min is None else table.servo_min
         servo_max = published.servo_max if table.servo_max is None else table.servo_max
         servos = None if table.servos is None else table.servos.calibration(servo_min, servo_max)
+        horn_joint, platform_joint = table.horn_joint_max_misalignment, table.platform_joint_max_misalignment
+        limits = {
+            "horn_joint_max_misalignment": published.horn_joint_max_misalignment if horn_joint is None else horn_joint,
+            "platform_joint_max_misalignment": (
+                published.platform_joint_max_misalignment if platform_joint is None else platform_joint
+            ),
+            "platform_joint_axes": None if table.platform_joint_axes is None else np.asarray(table.platform_joint_axes),
+            "rod_radius": published.rod_radius if table.rod_radius_m is None else table.rod_radius_m,
+            "plate_radius": table.platform_plate_radius_m,  # None: computed from the anchors
+        }
         try:
             parameters = table.anchor_parameters()
             if parameters is not None:
@@ -220,6 +287,7 @@ class StewartGeometry:
                     servo_max=servo_max,
                     neutral_height=table.neutral_height_m,
                     servos=servos,
+                    **limits,
                 )
             base, plat, beta = table.anchors() or (published.base_anchors, published.platform_anchors, published.beta)
             return cls(
@@ -232,6 +300,7 @@ class StewartGeometry:
                 servo_max=servo_max,
                 neutral_height=table.neutral_height_m,
                 servos=servos,
+                **limits,
             )
         except KinematicsError as e:
             raise ConfigError(f"{SECTION}: {e}") from e
@@ -246,6 +315,8 @@ class StewartGeometry:
         servo_min_deg, servo_min_rad = _angle(self.servo_min)
         servo_max_deg, servo_max_rad = _angle(self.servo_max)
         beta_deg, beta_rad = _angles(self.beta)
+        horn_deg, horn_rad = _angle(self.horn_joint_max_misalignment)
+        platform_deg, platform_rad = _angle(self.platform_joint_max_misalignment)
         table = StewartTable(
             horn_length_m=self.horn_length,
             rod_length_m=self.rod_length,
@@ -258,6 +329,13 @@ class StewartGeometry:
             beta_deg=beta_deg,
             beta_rad=beta_rad,
             neutral_height_m=self.neutral_height,
+            horn_joint_max_misalignment_deg=horn_deg,
+            horn_joint_max_misalignment_rad=horn_rad,
+            platform_joint_max_misalignment_deg=platform_deg,
+            platform_joint_max_misalignment_rad=platform_rad,
+            platform_joint_axes=_rows(self.platform_joint_axes),
+            rod_radius_m=self.rod_radius,
+            platform_plate_radius_m=self.plate_radius,
             servos=ServoTable(
                 direction=_six(servos.direction),
                 zero_ticks=_six(servos.zero_ticks),

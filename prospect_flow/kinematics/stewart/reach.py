@@ -36,12 +36,20 @@ class PoseBox:
 
 @dataclass(frozen=True, slots=True)
 class WorkspaceReport:
-    """Reachable fraction over a pose box and why the rest fail (fractions of ``n``)."""
+    """Reachable fraction over a pose box and why the rest fail, fractions of ``n`` that sum to 1.
+
+    A pose failing several checks counts under the first, in LegStatus order: no solution, the servo
+    window, the horn ball joint, the platform ball joint, rod–rod, then rod–plate interference.
+    """
 
     n: int
     reachable_fraction: float
     no_solution_fraction: float
     window_fraction: float
+    ball_joint_horn_fraction: float
+    ball_joint_platform_fraction: float
+    rod_interference_fraction: float
+    platform_interference_fraction: float
     standard_error: float
 
 
@@ -58,11 +66,21 @@ def workspace(
     t, e = box.sample(n, seed=seed)
     ik = inverse_kinematics(t, geometry=g, euler=e)
     frac = float(np.mean(ik.reachable))
-    no_solution = np.any(ik.leg_status == LegStatus.NO_SOLUTION, axis=-1)
+    # the first failing check of each pose: the smallest non-zero status of its legs
+    first = np.min(np.where(ik.leg_status == LegStatus.OK, 255, ik.leg_status), axis=-1)
+    counts = np.bincount(first, minlength=256) / n
+
+    def share(*statuses: LegStatus) -> float:
+        return float(sum(counts[s] for s in statuses))
+
     return WorkspaceReport(
         n=n,
         reachable_fraction=frac,
-        no_solution_fraction=float(np.mean(no_solution)),
-        window_fraction=float(np.mean(~ik.reachable & ~no_solution)),
+        no_solution_fraction=share(LegStatus.NO_SOLUTION),
+        window_fraction=share(LegStatus.BELOW_WINDOW, LegStatus.ABOVE_WINDOW),
+        ball_joint_horn_fraction=share(LegStatus.BALL_JOINT_HORN),
+        ball_joint_platform_fraction=share(LegStatus.BALL_JOINT_PLATFORM),
+        rod_interference_fraction=share(LegStatus.ROD_INTERFERENCE),
+        platform_interference_fraction=share(LegStatus.PLATFORM_INTERFERENCE),
         standard_error=math.sqrt(frac * (1.0 - frac) / n),
     )

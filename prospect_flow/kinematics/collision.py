@@ -1,0 +1,306 @@
+"""End-effector collision geometry and its clearance to the scanned object and the table (coal).
+
+The end effector (:class:`EndEffectorBodies`, from the Stewart geometry and the ToF layout) is a few
+convex bodies: the probe (a capsule from the platform centre to the fiber tip), the platform (a disk:
+the anchor circle plus the ToF mounts and lamps), the Stewart base (a disk in the tool frame: the
+servos) and, when servo angles are given, the six horns and six rods (thin capsules). The object
+(:class:`ObjectOccupancy`) is a coal OcTree of the camera cloud plus the space behind the visible
+surface (the camera sees one side only), and the table a half-space below ``table_z_m``.
+
+Frames: everything is in the arm base frame; the tool frame is the Stewart base (kinematics.chain)
+and the platform pose is the platform frame in the Stewart base frame (kinematics.stewart). Lengths
+in m, angles in rad.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+from numpy.typing import ArrayLike
+
+from prospect_flow.errors import KinematicsError
+from prospect_flow.kinematics.rotations import Pose
+from prospect_flow.kinematics.stewart.geometry import StewartGeometry
+from prospect_flow.kinematics.stewart.servos import N_LEGS
+from prospect_flow.kinematics.tof import ToFLayout
+
+__all__ = ["Clearance", "EndEffectorBodies", "ObjectOccupancy", "clearance"]
+
+_FAR = 1e3  # m: the "no bound yet" of a distance query (coal's own default is DBL_MAX)
+_Z = np.array([0.0, 0.0, 1.0])
+_IDENTITY = coal.Transform3s()
+_REQUEST = coal.DistanceRequest()  # read only: every query shares it
+
+
+@dataclass(frozen=True, slots=True)
+class Clearance:
+    """Smallest distance (m) between an end-effector body and an obstacle: ``body`` ("probe",
+    "platform", "base", "horn 3", "rod 3") and ``obstacle`` ("object" or "table").
+
+    Zero or negative when they touch or overlap: then minus the depth into the deepest single cell
+    (coal measures each cell apart), so at most about a cell even for a deeper overlap; +inf with
+    nothing to collide with.
+    """
+
+    distance_m: float
+    body: str
+    obstacle: str
+
+    def describe(self) -> str:
+        """"platform 1.2 mm from the object" / "rod 3 0.8 mm into the table"."""
+        mm = round(self.distance_m * 1e3, 1) + 0.0  # no "-0.0"
+        return f"{self.body} {mm:.1f} mm from the {self.obstacle}" if mm >= 0 else (
+            f"{self.body} {-mm:.1f} mm into the {self.obstacle}")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class EndEffectorBodies:
+    """Collision bodies of the end effector, built by :meth:`from_geometry` (lengths in m).
+
+    ``probe_start``/``probe_end`` (3,) platform frame; the platform disk is centred on the platform
+    plane, the base disk on the servo-axis plane of the tool frame; the horns and rods (capsules of
+    the geometry's horn and rod lengths) come from the geometry's anchors and horn tips.
+    """
+
+    geometry: StewartGeometry
+    probe_start: np.ndarray
+    probe_end: np.ndarray
+    probe_radius_m: float
+    platform_radius_m: float
+    platform_thickness_m: float
+    base_radius_m: float
+    base_thickness_m: float
+    rod_radius_m: float
+    horn_radius_m: float
+    _shapes: dict[str, coal.ShapeBase] = field(init=False, repr=False)
+    _probe_frame: np.ndarray = field(init=False, repr=False)  # the probe capsule's axes, platform frame
+
+    def __post_init__(self) -> None:
+        sizes = (self.probe_radius_m, self.platform_radius_m, self.platform_thickness_m, self.base_radius_m,
+                 self.base_thickness_m, self.rod_radius_m, self.horn_radius_m)
+        if not all(math.isfinite(s) and s > 0 for s in sizes):
+            raise KinematicsError(f"end-effector body sizes must be finite and > 0 m, got {sizes}")
+        for name in ("probe_start", "probe_end"):
+            value = np.array(getattr(self, name), dtype=float)
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise KinematicsError(f"{name} must be 3 finite numbers (m, platform frame), got {value!r}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        g = self.geometry
+        along = self.probe_end - self.probe_start
+        length = float(np.linalg.norm(along))
+        object.__setattr__(self, "_probe_frame", _z_frames(along[None])[0] if length > 1e-9 else np.eye(3))
+        shapes = {
+            "probe": coal.Capsule(self.probe_radius_m, length),
+            "platform": coal.Cylinder(self.platform_radius_m, self.platform_thickness_m),
+            "base": coal.Cylinder(self.base_radius_m, self.base_thickness_m),
+            "horn": coal.Capsule(self.horn_radius_m, g.horn_length),
+            "rod": coal.Capsule(self.rod_radius_m, g.rod_length),
+        }
+        object.__setattr__(self, "_shapes", shapes)
+
+    @classmethod
+    def from_geometry(
+        cls,
+        geometry: StewartGeometry,
+        layout: ToFLayout | None = None,
+        *,
+        probe_radius_m: float = 0.004,
+        platform_margin_m: float = 0.0065,
+        platform_thickness_m: float = 0.008,
+        base_margin_m: float = 0.012,
+        base_thickness_m: float = 0.030,
+        rod_radius_m: float = 0.0025,
+        horn_radius_m: float = 0.004,
+    ) -> EndEffectorBodies:
+        """Bodies of a platform `geometry` carrying `layout` (default the PROSPECT one).
+
+        Platform radius: the farthest platform anchor from the axis + `platform_margin_m` (the ⌀13 mm
+        rod-end eyes there; the ToF mounts and lamps sit inside); base radius: the farthest servo axis
+        point + `base_margin_m` (the servo bodies). The probe runs from the platform centre to the
+        fiber tip (the PROSPECT layout has the tip on the platform plane: the probe is a sphere).
+        """
+        lay = layout or ToFLayout.prospect()
+        plat = float(np.linalg.norm(geometry.platform_anchors[:, :2], axis=1).max())
+        base = float(np.linalg.norm(geometry.base_anchors[:, :2], axis=1).max())
+        return cls(geometry, np.zeros(3), lay.fiber_tip, probe_radius_m, plat + platform_margin_m,
+                   platform_thickness_m, base + base_margin_m, base_thickness_m, rod_radius_m, horn_radius_m)
+
+    def shape(self, body: str) -> coal.ShapeBase:
+        """The coal shape of a body ("probe", "platform", "base", "horn 2", "rod 5"), in its own frame
+        (coal's: centred, a capsule's or cylinder's axis along z)."""
+        return self._shapes[body.split(" ")[0]]
+
+    def placed(
+        self, tool_pose: Pose, platform_pose: Pose, servo_angles: ArrayLike | None = None
+    ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(body, rotation (3, 3), centre (3,)) of every body in the arm base frame: the probe, the
+        platform, the base, then with `servo_angles` (6,) rad (those of `platform_pose`, from the IK)
+        the horns and rods."""
+        tr, tt = tool_pose.rotation, tool_pose.translation
+        pr, pt = tr @ platform_pose.rotation, tt + tr @ platform_pose.translation
+        probe_centre = pt + pr @ ((self.probe_start + self.probe_end) / 2.0)
+        bodies = [("probe", pr @ self._probe_frame, probe_centre), ("platform", pr, pt), ("base", tr, tt)]
+        if servo_angles is None:
+            return bodies
+        angles = np.asarray(servo_angles, dtype=float)
+        if angles.shape != (N_LEGS,) or not np.all(np.isfinite(angles)):
+            raise KinematicsError(f"servo angles must be {N_LEGS} finite numbers (rad), got {angles.tolist()}")
+        g = self.geometry
+        anchors = tt + g.base_anchors @ tr.T
+        tips = tt + g.horn_tips(angles) @ tr.T
+        joints = pt + g.platform_anchors @ pr.T
+        start, end = np.concatenate([anchors, tips]), np.concatenate([tips, joints])
+        rot, centre = _z_frames(end - start), (start + end) / 2.0
+        names = [f"horn {i + 1}" for i in range(N_LEGS)] + [f"rod {i + 1}" for i in range(N_LEGS)]
+        bodies.extend(zip(names, rot, centre, strict=True))
+        return bodies
+
+
+def _z_frames(directions: np.ndarray) -> np.ndarray:
+    """Rotations (n, 3, 3) whose z is each direction (n, 3) (normalised); x, y any orthonormal pair."""
+    z = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    helper = np.where((np.abs(z[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    x = _cross(helper, z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, _cross(z, x), z], axis=-1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of (n, 3) arrays (np.cross costs ten times more on a dozen rows)."""
+    return np.column_stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]])
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ObjectOccupancy:
+    """What the end effector must not touch: a coal OcTree (``tree``, arm base frame) of occupied
+    cells of ``resolution_m``, and the table z ≤ ``table_z_m`` (None: no table).
+
+    Distances are to the cells (cubes holding a point), so they read up to one cell short of the
+    surface, and less ``margin_m`` (depth noise, calibration): both err on the safe side.
+    """
+
+    tree: coal.OcTree
+    resolution_m: float
+    margin_m: float = 0.0
+    table_z_m: float | None = None
+    cells: int = 0  # occupied cells in the tree
+    centres: np.ndarray | None = field(default=None, repr=False)  # (cells, 3) their centres, sorted
+    _table: coal.Halfspace | None = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        table = None if self.table_z_m is None else coal.Halfspace(_Z, float(self.table_z_m))
+        object.__setattr__(self, "_table", table)
+
+    @classmethod
+    def from_cloud(
+        cls,
+        points: ArrayLike,
+        camera_position: ArrayLike,
+        *,
+        resolution_m: float = 0.005,
+        margin_m: float = 0.0,
+        behind_m: float = 0.05,
+        table_z_m: float | None = None,
+    ) -> ObjectOccupancy:
+        """Occupancy of a cloud (N, 3) m seen from `camera_position` (3,) m, both in the arm base frame.
+
+        Each point occupies its cell and the cells behind it along the camera ray, for `behind_m`
+        beyond the point and never below the table (`table_z_m`): the side the camera cannot see.
+        """
+        pts = np.asarray(points, dtype=float)
+        cam = np.asarray(camera_position, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] == 0:
+            raise KinematicsError(f"an occupancy needs a non-empty (N, 3) cloud in m, got shape {pts.shape}")
+        if cam.shape != (3,) or not np.all(np.isfinite(cam)):
+            raise KinematicsError(f"camera position must be 3 finite numbers (m), got {cam!r}")
+        if not (math.isfinite(resolution_m) and resolution_m > 0):
+            raise KinematicsError(f"occupancy resolution must be > 0 m, got {resolution_m}")
+        if not (math.isfinite(behind_m) and behind_m >= 0) or not (math.isfinite(margin_m) and margin_m >= 0):
+            raise KinematicsError(f"behind and margin must be finite and ≥ 0 m, got {behind_m}, {margin_m}")
+        if table_z_m is not None and not math.isfinite(table_z_m):
+            raise KinematicsError(f"table z must be finite, got {table_z_m}")
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if table_z_m is not None:
+            pts = pts[pts[:, 2] >= table_z_m]
+        if pts.shape[0] == 0:
+            raise KinematicsError("an occupancy needs finite points above the table, got none")
+        centres = _cell_centres(pts, resolution_m)  # one ray per occupied cell, not per point
+        rays = centres - cam
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), resolution_m)  # a cell at the camera: stays
+        steps = np.arange(1, int(math.ceil(2.0 * behind_m / resolution_m)) + 1) * (resolution_m / 2.0)
+        fill = centres[:, None, :] + steps[None, :, None] * rays[:, None, :]  # half-cell steps miss no cell
+        fill = fill[fill[..., 2] >= (table_z_m if table_z_m is not None else -np.inf)]
+        cells = _cell_centres(np.concatenate([centres, fill.reshape(-1, 3)]), resolution_m)
+        return cls.from_cells(cells, resolution_m, margin_m=margin_m, table_z_m=table_z_m)
+
+    @classmethod
+    def from_cells(cls, cells: ArrayLike, resolution_m: float, *, margin_m: float = 0.0,
+                   table_z_m: float | None = None) -> ObjectOccupancy:
+        """The occupancy of cell centres (K, 3) m (those of another occupancy: ``centres``, e.g. as logged)."""
+        c = np.ascontiguousarray(cells, dtype=np.float64)
+        if c.ndim != 2 or c.shape[1] != 3 or c.shape[0] == 0 or not np.all(np.isfinite(c)):
+            raise KinematicsError(f"occupancy cells must be a non-empty finite (K, 3) array, got shape {c.shape}")
+        c.setflags(write=False)
+        tree = coal.makeOctree(c, float(resolution_m))
+        return cls(tree, float(resolution_m), float(margin_m), None if table_z_m is None else float(table_z_m),
+                   int(c.shape[0]), c)
+
+    def distance(self, shape: coal.ShapeBase, rotation: np.ndarray, centre: np.ndarray, *,
+                 below_m: float = math.inf) -> float:
+        """Distance (m) from `shape` placed at (`rotation`, `centre`) to the occupied cells, less the
+        margin; exact when below `below_m`, else `below_m` itself (a bound that prunes the search)."""
+        # in the shape's own frame: coal prunes the octree with axis-aligned boxes, and a tilted disk's
+        # world box holds ~10 times more cells than the cells' boxes seen from the disk
+        inv = coal.Transform3s(rotation.T, -(rotation.T @ centre))
+        result = coal.DistanceResult()
+        result.min_distance = min(_FAR, below_m + self.margin_m)  # coal keeps the smaller: a bound
+        return coal.distance(self.tree, inv, shape, _IDENTITY, _REQUEST, result) - self.margin_m
+
+    def table_distance(self, shape: coal.ShapeBase, rotation: np.ndarray, centre: np.ndarray) -> float:
+        """Distance (m) from `shape` to the table half-space less the margin; +inf without a table."""
+        if self._table is None:
+            return math.inf
+        placed = coal.Transform3s(rotation, centre)
+        return coal.distance(self._table, _IDENTITY, shape, placed, _REQUEST, coal.DistanceResult()) - self.margin_m
+
+
+def _cell_centres(points: np.ndarray, resolution: float) -> np.ndarray:
+    """Centres (K, 3) of the distinct cells of size `resolution` holding `points`, sorted (deterministic)."""
+    keys = np.unique(np.floor(points / resolution).astype(np.int64), axis=0)
+    return (keys + 0.5) * resolution
+
+
+def clearance(
+    occupancy: ObjectOccupancy,
+    bodies: EndEffectorBodies,
+    tool_pose: Pose,
+    platform_pose: Pose,
+    servo_angles: ArrayLike | None = None,
+    *,
+    horizon_m: float = math.inf,
+) -> Clearance:
+    """Smallest distance between the end effector and the object or table, and the body closest.
+
+    `tool_pose`: the tool (Stewart base) frame in the arm base frame; `platform_pose`: the platform in
+    the Stewart base frame; `servo_angles` (6,) rad: add the horns and rods (None: probe, platform
+    and base only). Zero or negative when a body touches or enters the object or the table.
+    `horizon_m`: measure only below it (~5 times faster at 5 mm): an end effector at least that far
+    from everything gives ``Clearance(horizon_m, "", "")``.
+    """
+    best = Clearance(horizon_m, "", "")
+    placed = [(name, bodies.shape(name), rot, centre)
+              for name, rot, centre in bodies.placed(tool_pose, platform_pose, servo_angles)]
+    for name, shape, rot, centre in placed:  # the table first: exact and cheap, it bounds the rest
+        d = occupancy.table_distance(shape, rot, centre)
+        if d < best.distance_m:
+            best = Clearance(d, name, "table")
+    for name, shape, rot, centre in placed:
+        d = occupancy.distance(shape, rot, centre, below_m=best.distance_m)
+        if d < best.distance_m:
+            best = Clearance(d, name, "object")
+    return best
