@@ -72,17 +72,24 @@ def _voxel(points: np.ndarray, size: float) -> np.ndarray:
 
 
 def occupancy(points: np.ndarray, clean: PreprocessResult, camera: np.ndarray, params: Params) -> ObjectOccupancy:
-    """What the end effector must keep clear of: every camera point (N, 3) off the table plane of
-    `clean` (the object and anything else in view), filled behind along the rays from `camera` (3,),
-    and the table below that plane. A plane more than 10° from level is no table: its points count."""
-    keep = np.all(np.isfinite(points), axis=1)
+    """What the end effector must keep clear of: every camera point (N, 3) that preprocessing kept
+    before it chose the object's cluster (off the table plane, statistical outliers and flying pixels
+    removed: the object and anything else in view), filled behind along the rays from `camera` (3,),
+    and the table below that plane. A plane more than 10° from level is no table: then every finite
+    point counts."""
+    finite = np.all(np.isfinite(points), axis=1)
     table_z = None
+    keep = finite
     if clean.plane_model is not None and abs(clean.plane_model[2]) >= _LEVEL_COS:
         n, d = clean.plane_model[:3], clean.plane_model[3]
         centre = clean.points.mean(axis=0)
         table_z = -float(n[0] * centre[0] + n[1] * centre[1] + d) / float(n[2])  # under the object
-        with np.errstate(invalid="ignore"):
-            keep &= np.sign(n[2]) * (points @ n + d) > PreprocessConfig().plane_distance_m
+        if clean.denoised is not None:
+            keep = np.zeros(len(points), dtype=bool)
+            keep[clean.denoised] = True
+        else:
+            with np.errstate(invalid="ignore"):
+                keep = finite & (np.sign(n[2]) * (points @ n + d) > PreprocessConfig().plane_distance_m)
     return ObjectOccupancy.from_cloud(points[keep], camera, resolution_m=params.occupancy_resolution_m,
                                       behind_m=params.occupancy_behind_m, table_z_m=table_z)
 

@@ -101,6 +101,7 @@ class PreprocessResult:
     indices: np.ndarray  # (M,) int64 into the raw cloud
     steps: tuple[StepReport, ...]
     plane_model: np.ndarray | None  # (a, b, c, d) of a·x + b·y + c·z + d = 0, or None
+    denoised: np.ndarray | None = None  # (K,) int64 into the raw cloud: every cluster after outlier removal
 
     def removed(self, step: PreprocessStep) -> int:
         return next((r.removed for r in self.steps if r.step is step), 0)
@@ -164,6 +165,7 @@ def preprocess(raw: np.ndarray, *, config: PreprocessConfig | None = None) -> Pr
         "raise preprocess.outlier_std_ratio",
     )
 
+    denoised = keep.astype(np.int64)  # everything in view off the table, noise removed: what must not be hit
     labels = _dbscan(o3d, pts[keep], cfg)
     clustered = labels >= 0
     if not clustered.any():
@@ -180,7 +182,8 @@ def preprocess(raw: np.ndarray, *, config: PreprocessConfig | None = None) -> Pr
         "raise preprocess.cluster_eps_m",
     )
     return PreprocessResult(
-        points=pts[keep], indices=keep.astype(np.int64), steps=tuple(steps), plane_model=plane_model
+        points=pts[keep], indices=keep.astype(np.int64), steps=tuple(steps), plane_model=plane_model,
+        denoised=denoised,
     )
 
 
