@@ -23,7 +23,7 @@ from prospect_flow.messages.geometry import cloud_points_in_frame, from_pose, po
 from prospect_flow.planning.motions import MotionConfig, Route, route
 from prospect_flow.planning.ordering import travel_order
 from prospect_flow.planning.preprocess import PreprocessConfig, PreprocessResult, preprocess
-from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
+from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints, tool_reachable
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.node import Node
 
@@ -32,7 +32,9 @@ ERRORS = topics.NODE_ERROR.key_for("planner")
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    mode: str = "normal"  # normal | three-axis | no-rotation
+    # arm-assisted (the default: it measured better on every scene) | normal (Algorithm 1, arm vertical)
+    # | three-axis | no-rotation (the paper's ablations)
+    mode: str = "arm-assisted"
     voxel_m: float = 0.05  # paper's sparse scans: 5 cm
     scan_distance_m: float = 0.03
     cloud_voxel_m: float = 0.002  # resolution of the object cloud the 4D cloud is built on
@@ -167,8 +169,9 @@ class Planner(Node):
             platform = platforms[k] if k >= 0 else neutral  # the platform holds the pose it settled at
             return clearance(seen, self.bodies, Pose(translation, rotation), platform, horizon_m=horizon).distance_m
 
+        reachable = tool_reachable if plan.mode is PlanMode.ARM_ASSISTED else None  # tilted tools may not be
         return route(tools, clearance_at, config=MotionConfig(standoff_m=p.standoff_m, clearance_m=p.clearance_m),
-                     top_z_m=top_z, order=order)
+                     top_z_m=top_z, order=order, reachable=reachable)
 
     def _plan_message(self, plan, trip: Route, header: pb.Header) -> pb.ViewpointPlan:
         out = pb.ViewpointPlan(mode=plan.mode.value, voxel_m=self.params.voxel_m,

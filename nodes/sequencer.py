@@ -48,6 +48,7 @@ class Params:
     # fails, so a dead device node is noticed even though sim time stops with it
     heartbeat_timeout: int = 5
     resume_timeout: int = 60  # heartbeats to wait for a device node that stopped answering to come back
+    plan_timeout: int = 120  # heartbeats to wait for the camera frame and the plan
 
 
 class StepFailed(Exception):
@@ -307,8 +308,11 @@ class Sequencer(Node):
             yield Step([self._progress(pb.SCAN_PLANNING)])
             req = pb.CameraRequest(request_id=self._id())
             req.header.CopyFrom(self._header())
+            # planning (occupancy, clearance at every roll and arm share, checked paths) takes seconds: it
+            # gets its own watchdog budget, not a device step's
             (topic, plan), = yield Step([(topics.CAMERA_REQUEST.key, req)],
-                                        lambda t, m: t in (topics.PLAN.key, PLANNER_ERRORS), what="the plan")
+                                        lambda t, m: t in (topics.PLAN.key, PLANNER_ERRORS), what="the plan",
+                                        heartbeats=self.params.plan_timeout)
             if topic == PLANNER_ERRORS:
                 raise _Abort(pb.SKIP_PLAN_FAILED, plan.detail)
             feasible = [vp for vp in plan.viewpoints if vp.feasible]

@@ -261,7 +261,8 @@ def test_the_planner_node_keeps_viewpoints_clear_of_a_wall_beside_the_dome():
     msg = point_cloud((np.vstack([table, dome, wall]) - camera_t) @ camera_r, stamp_ns=5, frame_id="base")
     to_pose(camera_t, camera_r, out=msg.pose)
     bus = InProcessBus()
-    default_document().with_nodes(["planner"]).host("planner", bus)
+    # Algorithm 1's mode: the dome stands at the arm base, where the arm-assisted mode's UR3 check refuses it
+    default_document().with_nodes(["planner"]).with_overrides({"planner": {"mode": '"normal"'}}).host("planner", bus)
     got = []
     bus.subscribe(topics.PLAN.key, lambda e: got.append(e.decode()))
     bus.publish(topics.CAMERA_POINTS.key, msg)

@@ -32,7 +32,7 @@ def test_the_default_document_resolves_to_a_fixed_point():
     again = ScanDocument.from_toml(text)
     assert again.to_toml() == text
     assert doc.names() == ("sim", "kinematics", "planner", "calibrator", "annotator", "sequencer")
-    assert doc.rig.sim.scene == "boulder" and doc.scan.id == "boulder-normal-0"
+    assert doc.rig.sim.scene == "boulder" and doc.scan.id == "boulder-arm-assisted-0"
     parsed = tomllib.loads(text)
     assert parsed["nodes"]["planner"]["voxel_m"] == 0.05  # every key written, defaults filled in
     assert parsed["stewart"]["rod_length_m"] == pytest.approx(0.100)
@@ -87,7 +87,7 @@ def test_print_config_is_the_resolved_document(tmp_path):
     assert out.returncode == 0, out.stderr
     doc = ScanDocument.from_toml(out.stdout)
     assert doc.rig.sim.scene == "checker" and doc.seed == 4 and doc.node("planner").params.voxel_m == 0.07
-    assert doc.scan.id == "checker-normal-4"
+    assert doc.scan.id == "checker-arm-assisted-4"
     bad = tmp_path / "bad.toml"
     bad.write_text("[nodes.planner]\nvoxel = 1\n")
     out = subprocess.run([sys.executable, "-m", "prospect_flow", "scan", "--config", str(bad), "--print-config"],

@@ -19,7 +19,7 @@ def ablation(tmp_path_factory):
 
 def test_ablation_compares_each_ablation_with_normal_matching_point_by_point(ablation):
     assert ablation.voxel_m == 0.06
-    assert [s.mode for s in ablation.scans] == ["normal", *ABLATIONS]
+    assert [s.mode for s in ablation.scans] == ["normal", "arm-assisted", *ABLATIONS]
     for s in ablation.scans:
         assert s.done > 0 and s.done + s.skipped == s.planned
         assert 0 < s.observed_fraction < 1

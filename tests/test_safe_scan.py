@@ -51,7 +51,7 @@ def true_clearances(recording) -> tuple[list[float], list[float]]:
     return acquisitions, paths
 
 
-@pytest.mark.parametrize("mode", ["normal", "three-axis", "no-rotation"])
+@pytest.mark.parametrize("mode", ["arm-assisted", "normal", "three-axis", "no-rotation"])
 @pytest.mark.parametrize("scene", ["boulder", "checker", "slab"])
 def test_no_acquisition_and_no_motion_comes_closer_than_the_clearance(scene, mode, tmp_path):
     result = run_scan(tmp_path, scene=scene, mode=mode, voxel_m=0.05, camera_scale=0.25, in_process=True,

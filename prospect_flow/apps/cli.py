@@ -396,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the scan document (a rig file alone is one: the default nodes run on that rig)")
     s.add_argument("--print-config", action="store_true", help="print the resolved scan document and exit")
     s.add_argument("--scene", choices=("boulder", "checker", "slab"), help="sim.scene (default boulder)")
-    s.add_argument("--mode", choices=("normal", "three-axis", "no-rotation"), help="nodes.planner.mode")
+    s.add_argument("--mode", choices=("normal", "three-axis", "no-rotation", "arm-assisted"), help="nodes.planner.mode")
     s.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m (paper: 5 cm sparse)")
     s.add_argument("--seed", type=int, help="scan.seed")
     s.add_argument("--out", type=Path, default=Path("out/scan"))
@@ -420,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--to-base", metavar="MATRIX", help="camera -> arm base transform: 'identity' or 16 numbers "
                     "row-major (default: the document's camera.to_base)")
     pl.add_argument("--scale-m", type=float, metavar="S", help="multiply coordinates (a cloud in mm: 0.001)")
-    pl.add_argument("--mode", choices=("normal", "three-axis", "no-rotation"), help="nodes.planner.mode")
+    pl.add_argument("--mode", choices=("normal", "three-axis", "no-rotation", "arm-assisted"),
+                    help="nodes.planner.mode")
     pl.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m")
     pl.add_argument("--out", type=Path, default=Path("out/plan"), help="writes plan.mcap and plan.rrd here")
     pl.add_argument("--no-view", action="store_true", help="do not write the Rerun view")

@@ -17,7 +17,7 @@ from prospect_flow.messages import pb
 from prospect_flow.rig.document import ScanDocument, default_document
 
 SCENES = ("boulder", "checker", "slab")
-MODES = ("normal", "three-axis", "no-rotation")
+MODES = ("normal", "three-axis", "no-rotation", "arm-assisted")
 
 
 @dataclass

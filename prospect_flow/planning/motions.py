@@ -100,7 +100,7 @@ def _backed_off(pose: Pose, distance: float) -> Pose:
 
 def safe_path(
     previous: Pose | None, target: Pose, *, clearance: Clearance, config: MotionConfig, top_z_m: float,
-    arriving: Clearance | None = None,
+    arriving: Clearance | None = None, reachable: Callable[[np.ndarray, np.ndarray], bool] | None = None,
 ) -> tuple[list[Pose], PathCheck] | None:
     """Via poses (before `target`, the last one its stand-off) of a clear path from `previous` (None:
     the arm comes from above, out of the object's space), and the check of it; None if neither the
@@ -125,6 +125,8 @@ def safe_path(
     if final.min_clearance_m < config.clearance_m:
         return None
     for via in candidates:
+        if reachable is not None and not all(reachable(t, r) for t, r in via):
+            continue  # the arm cannot stand at a via pose (`reachable`: its IK)
         poses = [start, *via] if start is not None else via
         check = _check(poses, clearance, config)
         if check.min_clearance_m >= config.clearance_m:
@@ -152,6 +154,7 @@ def route(
     config: MotionConfig,
     top_z_m: float,
     order: Sequence[int] | None = None,
+    reachable: Callable[[np.ndarray, np.ndarray], bool] | None = None,
 ) -> Route:
     """Connect the viewpoints (their arm tool poses) in `order` (default: as given) with safe paths.
 
@@ -168,7 +171,8 @@ def route(
         previous = kept[-1] if kept else -1
         start = tool_poses[previous] if kept else None
         found = safe_path(start, tool_poses[i], clearance=lambda t, r, k=previous: clearance_at(k, t, r),
-                          arriving=lambda t, r, k=i: clearance_at(k, t, r), config=config, top_z_m=top_z_m)
+                          arriving=lambda t, r, k=i: clearance_at(k, t, r), config=config, top_z_m=top_z_m,
+                          reachable=reachable)
         if found is None:
             blocked.append((i, -math.inf))
             continue

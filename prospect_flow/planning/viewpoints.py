@@ -26,6 +26,7 @@ roll clears is dropped as a collision.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -70,6 +71,7 @@ class PlanMode(enum.Enum):
     NORMAL = "normal"
     THREE_AXIS = "three-axis"  # all normals = up: a 3-axis gantry
     NO_ROTATION = "no-rotation"  # R_stew = identity: poor alignment
+    ARM_ASSISTED = "arm-assisted"  # the arm tilts the Stewart base toward the normal, the platform the rest
 
 
 class DropReason(enum.Enum):
@@ -228,6 +230,9 @@ def plan_viewpoints(
     tips = down + cfg.scan_distance_m * normals
     arm_points = tips + np.asarray(cfg.arm_offset_m)
     rot_arm = _arm_frame(up)  # cloud frame, same for every viewpoint
+    if cfg.mode is PlanMode.ARM_ASSISTED:
+        return _arm_assisted(pts, down, est_normals, tips, up, rot_arm, rot_cb, trans_cb, cfg, geometry, occupancy,
+                             bodies)
     if cfg.mode is PlanMode.NORMAL:
         look = -normals
         stewart_rot = _rotation_z_to(look @ rot_arm @ _FLIP)  # look direction in the Stewart base frame
@@ -283,6 +288,12 @@ def plan_viewpoints(
             "geometry/home pose, the cloud's up direction (plan.up) or the clearance (plan.clearance_m)"
         )
 
+    return _plan(pts, cfg, down, est_normals, kept, normals, tips, look, arm_b, arm_rot_b, offsets, stewart_t,
+                 stewart_rot, dropped, rolls)
+
+
+def _plan(pts, cfg, down, est_normals, kept, normals, tips, look, arm_b, arm_rot_b, offsets, stewart_t, stewart_rot,
+          dropped, rolls) -> ViewpointPlan:
     depth = cfg.cone_depth_m
     hits = ConeAssociator(pts, na=cfg.na).query_many(tips[kept], look[kept], depth)
     covered = np.zeros(pts.shape[0], dtype=bool)
@@ -308,6 +319,95 @@ def plan_viewpoints(
         coverage=float(covered.mean()),
         rolls_rad=rolls[kept],
     )
+
+
+ARM_SHARES = (1.0, 0.75, 0.5, 0.25, 0.0)  # the arm's share of a viewpoint's tilt, tried in this order
+
+
+@functools.cache
+def _ur3():
+    from prospect_flow.kinematics.arm import ArmModel
+
+    return ArmModel.ur3()
+
+
+def tool_reachable(translation: np.ndarray, tool_rotation: np.ndarray) -> bool:
+    """Whether the arm (the UR3 model, kinematics.arm) has an IK solution with the tool frame there."""
+    return bool(_ur3().inverse(translation, tool_rotation).success)
+
+
+def _arm_reaches(translation: np.ndarray, arm_rotation: np.ndarray) -> bool:
+    from prospect_flow.kinematics.chain import tool_rotation
+
+    return tool_reachable(translation, tool_rotation(arm_rotation))
+
+
+def _arm_assisted(pts, down, est_normals, tips, up, rot_arm, rot_cb, trans_cb, cfg: PlanConfig, geometry,
+                  occupancy, bodies) -> ViewpointPlan:
+    """Arm-assisted orientation: the arm tilts the Stewart base toward the surface normal (a share of
+    the tilt from `up`, the whole first), the platform makes the rest, so it keeps its workspace for
+    the ToF correction. Per viewpoint the first share whose Stewart pose is reachable and (with an
+    occupancy) clear, at some roll about the probe axis, wins; share 0 is Algorithm 1's pose."""
+    from prospect_flow.kinematics.rotations import rotvec_to_matrix
+
+    n = est_normals
+    look = -n
+    v = down.shape[0]
+    axis = np.cross(np.broadcast_to(up, n.shape), n)
+    sin = np.linalg.norm(axis, axis=1)
+    angle = np.arctan2(sin, n @ up)
+    axis = np.divide(axis, sin[:, None], out=np.zeros_like(axis), where=sin[:, None] > 1e-12)
+    stewart_t = np.broadcast_to(np.asarray(cfg.stewart_home_m, dtype=np.float64), down.shape).copy()
+    offset = np.asarray(cfg.arm_offset_m, dtype=np.float64)
+    options = []
+    for share in ARM_SHARES:
+        tilt = rotvec_to_matrix((share * angle)[:, None] * axis)  # (V, 3, 3) cloud frame
+        arm_rot = tilt @ rot_arm
+        arm_points = tips + np.einsum("vij,j->vi", tilt, offset)
+        look_arm = np.einsum("vi,vij->vj", look, arm_rot)  # the look direction in each tilted arm frame
+        stewart_rot = _rotation_z_to(look_arm @ _FLIP)
+        ik = _stewart_ik(stewart_t, stewart_rot, geometry)
+        options.append((arm_rot, arm_points, stewart_rot, ik))
+    chosen = np.full(v, -1)
+    rolls = np.zeros(v)
+    arm_b = np.zeros((v, 3))
+    arm_rot_b = np.zeros((v, 3, 3))
+    stewart_rot = np.zeros((v, 3, 3))
+    checks = [_ClearanceCheck(occupancy, bodies, geometry, cfg, o[3]) for o in options] if occupancy is not None else []
+    why: dict[int, str] = {}
+    for i in range(v):
+        for k, (a_rot, a_pts, s_rot, ik) in enumerate(options):
+            if not bool(ik.reachable[i]):
+                continue
+            t_b, r_b = rot_cb @ a_pts[i] + trans_cb, rot_cb @ a_rot[i]
+            if checks:
+                found = checks[k].roll(i, t_b, r_b, stewart_t[i], s_rot[i], rot_cb @ tips[i] + trans_cb,
+                                       rot_cb @ look[i])
+                if isinstance(found, str):
+                    why.setdefault(i, found)
+                    continue
+                rolls[i], t_b, r_b = found
+            if ARM_SHARES[k] > 0 and not _arm_reaches(t_b, r_b):
+                why.setdefault(i, f"the arm cannot reach the tool pose tilted by {ARM_SHARES[k]:g} of "
+                                  f"{angle[i]:.3f} rad")
+                continue  # a smaller share leaves more of the tilt to the platform
+            chosen[i], arm_b[i], arm_rot_b[i], stewart_rot[i] = k, t_b, r_b, s_rot[i]
+            break
+    dropped = []
+    for i in np.flatnonzero(chosen < 0):
+        if i in why:
+            dropped.append(DroppedViewpoint(int(i), DropReason.COLLISION, f"{why[i]} (every arm share of the tilt "
+                                            "tried)"))
+        else:
+            dropped.append(DroppedViewpoint(int(i), DropReason.UNREACHABLE, "Stewart pose unreachable at every "
+                                            f"arm share of the tilt ({angle[i]:.3f} rad)"))
+    kept = np.flatnonzero(chosen >= 0).astype(np.int64)
+    if kept.size == 0:
+        raise PlanningError(f"all {v} viewpoints were dropped in arm-assisted mode (unreachable or closer than "
+                            f"{cfg.clearance_m * 1e3:g} mm at every arm share and roll)")
+    offsets = tips - (arm_b - trans_cb) @ rot_cb  # back in the cloud frame
+    return _plan(pts, cfg, down, est_normals, kept, n, tips, look, arm_b, arm_rot_b, offsets, stewart_t, stewart_rot,
+                 tuple(dropped), rolls)
 
 
 class _ClearanceCheck:

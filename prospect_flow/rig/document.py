@@ -251,7 +251,7 @@ def default_document() -> ScanDocument:
     """The built-in scan: the simulated boulder at the paper's sparse settings, every device simulated."""
     from prospect_flow.sim.config import SimRigConfig
 
-    doc = ScanDocument(ScanSection("boulder-normal-0", 0), rig=RigConfig(sim=SimRigConfig(scene="boulder")))
+    doc = ScanDocument(ScanSection("boulder-arm-assisted-0", 0), rig=RigConfig(sim=SimRigConfig(scene="boulder")))
     return doc.with_nodes(DEFAULT_NODES)
 
 

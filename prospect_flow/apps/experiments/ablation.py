@@ -28,6 +28,8 @@ __all__ = ["ABLATIONS", "AblationComparison", "AblationResult", "ModeScan", "Til
 
 BASELINE = "normal"
 ABLATIONS = ("three-axis", "no-rotation")
+ARM_ASSISTED = "arm-assisted"  # scanned beside them: the arm tilts the Stewart base, normals still matched
+SCANNED = (BASELINE, ARM_ASSISTED, *ABLATIONS)
 FULL_VOXEL_M = 0.05  # paper: sparse scans at 5 cm
 QUICK_VOXEL_M = 0.06  # enough viewpoints survive the clearance check with the probe held vertical
 NORMAL_RADIUS_M = 0.01
@@ -100,7 +102,7 @@ def run_ablation(
     voxel = voxel_m if voxel_m is not None else (QUICK_VOXEL_M if quick else FULL_VOXEL_M)
     out.mkdir(parents=True, exist_ok=True)
     clouds, scans = {}, []
-    for mode in (BASELINE, *ABLATIONS):
+    for mode in SCANNED:
         log(f"ablation: scanning the boulder, mode {mode}, voxel {voxel:g} m")
         res = run_scan(out / mode, document=document, scene="boulder", mode=mode, voxel_m=voxel, seed=seed,
                        in_process=True, view=False, log=log)
@@ -109,7 +111,7 @@ def run_ablation(
         clouds[mode] = load_mcap(res.recording)
         scans.append(res)
     base = clouds[BASELINE]
-    for mode in ABLATIONS:
+    for mode in SCANNED[1:]:
         if not np.array_equal(clouds[mode].points, base.points):
             raise ProspectError(f"ablation: the {mode} scan built its cloud on other points than the {BASELINE} "
                                 "scan; the comparison needs one object cloud (same seed, same camera)")
@@ -119,7 +121,7 @@ def run_ablation(
         ModeScan(mode, r.recording, r.planned, sum(n for k, n in r.reasons.items() if k.startswith("planner:")),
                  r.done, r.skipped, r.observed_fraction, _nanmean(sam(clouds[mode].reflectance[common], truth[common])),
                  {k.removeprefix("planner: "): n for k, n in r.reasons.items() if k.startswith("planner:")})
-        for mode, r in zip((BASELINE, *ABLATIONS), scans, strict=True)
+        for mode, r in zip(SCANNED, scans, strict=True)
     )
     tilt = tilt_from_vertical(base.points)
     comparisons = tuple(_compare(mode, base.reflectance, clouds[mode].reflectance, tilt) for mode in ABLATIONS)
