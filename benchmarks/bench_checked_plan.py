@@ -20,13 +20,10 @@ from types import SimpleNamespace
 import numpy as np
 from bench_spectral import raw_scene
 
-from prospect_flow.kinematics.chain import tool_rotation
-from prospect_flow.kinematics.collision import EndEffectorBodies, clearance
-from prospect_flow.kinematics.rotations import Pose
-from prospect_flow.kinematics.stewart import StewartGeometry, neutral_pose
+from prospect_flow.kinematics.collision import EndEffectorBodies
+from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.nodes.planner import Params, occupancy
-from prospect_flow.planning.motions import MotionConfig, route
-from prospect_flow.planning.ordering import travel_order
+from prospect_flow.planning.motions import MotionConfig, plan_route
 from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
 from prospect_flow.planning.viewpoints import PlanConfig, plan_viewpoints
 
@@ -58,16 +55,8 @@ def main() -> None:
         t_occ = time.perf_counter() - t0
         plan = plan_viewpoints(clean.points, config=config, geometry=g, occupancy=seen)
         t_plan = time.perf_counter() - t0
-        tools = [(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i])) for i in range(len(plan))]
-        order = travel_order(np.array([t for t, _ in tools]), np.array([r for _, r in tools]))
-        platforms = [Pose(plan.stewart_translations_m[i], plan.stewart_rotations[i]) for i in range(len(plan))]
-        neutral = Pose(*neutral_pose(geometry=g))
-
-        def at(k, t, r, platforms=platforms, neutral=neutral, seen=seen):
-            return clearance(seen, bodies, Pose(t, r), platforms[k] if k >= 0 else neutral, horizon_m=0.006).distance_m
-
-        top = float(clean.points[:, 2].max()) + 0.03 + home[2]
-        trip = route(tools, at, config=MotionConfig(), top_z_m=top, order=order)
+        top = float(clean.points[:, 2].max()) + config.scan_distance_m + home[2]
+        trip = plan_route(plan, seen, bodies, g, config=MotionConfig(), top_z_m=top)
         checked.append(time.perf_counter() - t0)
         last = SimpleNamespace(occ=t_occ, plan=t_plan, n=len(plan), dropped=len(plan.dropped), kept=len(trip.order),
                                blocked=len(trip.blocked), poses=trip.checked, coverage=plan.coverage)

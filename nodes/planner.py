@@ -15,15 +15,12 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.errors import ConfigError, KinematicsError, PlanningError
 from prospect_flow.kinematics.chain import tool_rotation
-from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
-from prospect_flow.kinematics.rotations import Pose
-from prospect_flow.kinematics.stewart import neutral_pose
-from prospect_flow.messages import from_ndarray, pb, to_ndarray
+from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy
+from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import cloud_points_in_frame, from_pose, point_cloud, to_pose
-from prospect_flow.planning.motions import MotionConfig, Route, route
-from prospect_flow.planning.ordering import travel_order
+from prospect_flow.planning.motions import MotionConfig, Route, plan_route
 from prospect_flow.planning.preprocess import PreprocessConfig, PreprocessResult, preprocess
-from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints, tool_reachable
+from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.node import Node
 
@@ -96,18 +93,8 @@ def occupancy(points: np.ndarray, clean: PreprocessResult, camera: np.ndarray, p
                                       behind_m=params.occupancy_behind_m, table_z_m=table_z)
 
 
-def occupancy_message(occ: ObjectOccupancy, header: pb.Header, clearance_m: float) -> pb.Occupancy:
-    """The occupancy as logged (prospect/plan/occupancy): what `prospect check` measures clearance against."""
-    msg = pb.Occupancy(resolution_m=occ.resolution_m, margin_m=occ.margin_m, clearance_m=clearance_m,
-                       has_table=occ.table_z_m is not None, table_z_m=occ.table_z_m or 0.0)
-    msg.header.CopyFrom(header)
-    to_ndarray(np.asarray(occ.centres), out=msg.cells)
-    return msg
-
-
-def occupancy_from_message(msg: pb.Occupancy) -> ObjectOccupancy:
-    return ObjectOccupancy.from_cells(from_ndarray(msg.cells), msg.resolution_m, margin_m=msg.margin_m,
-                                      table_z_m=msg.table_z_m if msg.has_table else None)
+def _xyz(out, v: np.ndarray) -> None:
+    out.x, out.y, out.z = (float(c) for c in v)
 
 
 _LEVEL_COS = math.cos(math.radians(10.0))
@@ -143,35 +130,16 @@ class Planner(Node):
             plan = plan_viewpoints(obj, config=config, geometry=self.geometry, occupancy=seen)
             # a transit over the object keeps the whole end effector above it: the tool (Stewart base)
             # stands the platform's height and the scan distance above the probe tip's
-            trip = self._route(plan, seen, top_z=float(obj[:, 2].max()) + p.scan_distance_m + home[2])
+            trip = plan_route(plan, seen, self.bodies, self.geometry, travel=p.order == "travel",
+                              config=MotionConfig(standoff_m=p.standoff_m, clearance_m=p.clearance_m),
+                              top_z_m=float(obj[:, 2].max()) + p.scan_distance_m + home[2])
         except (PlanningError, KinematicsError, ValueError) as e:
             return [self.error(pb.ERROR_PLANNING_FAILED, f"planning failed: {e}", header)]
         return [
             (topics.OBJECT_CLOUD.key, point_cloud(obj, stamp_ns=stamp, frame_id=msg.frame_id)),
-            (topics.OCCUPANCY.key, occupancy_message(seen, header, p.clearance_m)),
+            (topics.OCCUPANCY.key, seen.to_message(header, p.clearance_m)),
             (topics.PLAN.key, self._plan_message(plan, trip, header)),
         ]
-
-    def _route(self, plan, seen: ObjectOccupancy, *, top_z: float) -> Route:
-        """The kept viewpoints in visiting order, each with a clear path from the one before."""
-        p = self.params
-        tools = [(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i])) for i in range(len(plan))]
-        if not tools:
-            return Route((), (), (), 0)
-        order = None
-        if p.order == "travel":
-            order = travel_order(np.array([t for t, _ in tools]), np.array([r for _, r in tools]))
-        platforms = [Pose(plan.stewart_translations_m[i], plan.stewart_rotations[i]) for i in range(len(plan))]
-        neutral = Pose(*neutral_pose(geometry=self.geometry))
-        horizon = p.clearance_m + 1e-3  # exact below it: enough to decide
-
-        def clearance_at(k: int, translation: np.ndarray, rotation: np.ndarray) -> float:
-            platform = platforms[k] if k >= 0 else neutral  # the platform holds the pose it settled at
-            return clearance(seen, self.bodies, Pose(translation, rotation), platform, horizon_m=horizon).distance_m
-
-        reachable = tool_reachable if plan.mode is PlanMode.ARM_ASSISTED else None  # tilted tools may not be
-        return route(tools, clearance_at, config=MotionConfig(standoff_m=p.standoff_m, clearance_m=p.clearance_m),
-                     top_z_m=top_z, order=order, reachable=reachable)
 
     def _plan_message(self, plan, trip: Route, header: pb.Header) -> pb.ViewpointPlan:
         out = pb.ViewpointPlan(mode=plan.mode.value, voxel_m=self.params.voxel_m,
@@ -183,22 +151,18 @@ class Planner(Node):
             vp.header.viewpoint_index = vp.index
             for translation, rotation in path:
                 to_pose(translation, rotation, out=vp.approach.add())
-            s = plan.downsampled[plan.indices[i]]
-            vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
-            n = plan.normals[i]
-            vp.normal.x, vp.normal.y, vp.normal.z = (float(v) for v in n)
+            _xyz(vp.surface_point, plan.downsampled[plan.indices[i]])
+            _xyz(vp.normal, plan.normals[i])
             to_pose(plan.tips[i], probe_rotation(plan.probe_axes[i]), out=vp.probe_pose)
             to_pose(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i]), out=vp.arm_pose)  # tool frame
             to_pose(plan.stewart_translations_m[i], plan.stewart_rotations[i], out=vp.stewart_pose)
-        for i, _ in trip.blocked:
+        for i in trip.blocked:
             vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, drop=pb.DROP_PATH_BLOCKED,
                                     detail=f"no path from the viewpoint before clears the object by "
                                            f"{self.params.clearance_m * 1e3:g} mm (direct or over the top)")
-            s = plan.downsampled[plan.indices[i]]
-            vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
+            _xyz(vp.surface_point, plan.downsampled[plan.indices[i]])
         for d in plan.dropped:
             vp = out.viewpoints.add(index=len(out.viewpoints), feasible=False, drop=_DROPS[d.reason],
                                     detail=str(d.detail or d.reason.value))
-            s = plan.downsampled[d.index]
-            vp.surface_point.x, vp.surface_point.y, vp.surface_point.z = (float(v) for v in s)
+            _xyz(vp.surface_point, plan.downsampled[d.index])
         return out

@@ -21,7 +21,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.errors import KinematicsError
 from prospect_flow.kinematics.chain import probe_in_base
-from prospect_flow.kinematics.collision import EndEffectorBodies
+from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart import neutral_pose
 from prospect_flow.kinematics.tof import match_surface
@@ -169,9 +169,7 @@ class Sequencer(Node):
             self.watchdog.on_info(msg)
             return []
         if topic == topics.OCCUPANCY.key:  # what a normal correction must keep clear of
-            from prospect_flow.nodes.planner import occupancy_from_message
-
-            self.occupancy, self.clearance_m = occupancy_from_message(msg), msg.clearance_m
+            self.occupancy, self.clearance_m = ObjectOccupancy.from_message(msg), msg.clearance_m
             return []
         expired = None
         if topics.intersects(topics.HEALTH.key, topic):
@@ -431,8 +429,6 @@ class Sequencer(Node):
         """Why the platform at `platform` (with the tool at `arm_pose`) would break the plan's clearance, or ""."""
         if self.occupancy is None:
             return "no occupancy from the planner to check it against"
-        from prospect_flow.kinematics.collision import clearance
-
         c = clearance(self.occupancy, self.bodies, Pose(*from_pose(arm_pose)), platform,
                       horizon_m=self.clearance_m + 1e-3)
         if c.distance_m < self.clearance_m:

@@ -172,12 +172,11 @@ def _clearance(occupancy_msg, geometry, poses, paths, violations) -> tuple[int, 
     and every commanded arm path (sampled every 5 mm, the platform as last measured) stays out of the
     planner's logged occupancy. Its cells stand up to one cell proud of the surface the camera saw, so
     only a negative distance (inside a cell) is a violation; the minimum (mm) is what `check` reports."""
-    from prospect_flow.kinematics.collision import EndEffectorBodies, clearance
+    from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
     from prospect_flow.kinematics.rotations import Pose
-    from prospect_flow.nodes.planner import occupancy_from_message
     from prospect_flow.planning.motions import check_segment
 
-    occ, bodies = occupancy_from_message(occupancy_msg), EndEffectorBodies.from_geometry(geometry)
+    occ, bodies = ObjectOccupancy.from_message(occupancy_msg), EndEffectorBodies.from_geometry(geometry)
     least = math.inf
     for topic, i, stamp, tool, platform in poses:
         c = clearance(occ, bodies, Pose(*tool), Pose(*platform))

@@ -286,19 +286,18 @@ class _Progress:
 
 def cmd_emulate(args) -> int:
     """The emulated hardware of a rig with an [emulator] section, alone (prospect scan starts its own)."""
+    from prospect_flow.apps.scan import emulated
     from prospect_flow.rig.document import load_document
     from prospect_flow.runtime.supervisor import stop_on_signals
-    from prospect_flow.sim.emulated import EmulatedRig
 
     doc = load_document(args.config)
     if not doc.rig.emulator.enabled:
         raise ConfigError(f"{args.config}: no [emulator] section with a socket: nothing to emulate "
                           "(see config/rig.emulated.toml)")
     stop = stop_on_signals()
-    seed = doc.seed if args.seed is None else args.seed
-    with EmulatedRig(doc.rig, seed=seed) as rig:
-        ports = ", ".join(f"{device} on {port}" for device, port in rig.ports.items())
-        print(f"emulated rig up (seed {seed}): {ports}; Ctrl-C to stop", file=sys.stderr, flush=True)
+    doc = doc if args.seed is None else doc.with_scan(seed=args.seed)
+    with emulated(doc, log=lambda line: print(f"{line} (seed {doc.seed}); Ctrl-C to stop", file=sys.stderr,
+                                              flush=True)):
         stop.wait()
     return 0
 

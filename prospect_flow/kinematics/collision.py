@@ -26,6 +26,7 @@ from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart.geometry import StewartGeometry
 from prospect_flow.kinematics.stewart.servos import N_LEGS
 from prospect_flow.kinematics.tof import ToFLayout
+from prospect_flow.messages import from_ndarray, pb, to_ndarray
 
 __all__ = ["Clearance", "EndEffectorBodies", "ObjectOccupancy", "clearance"]
 
@@ -249,6 +250,20 @@ class ObjectOccupancy:
         tree = coal.makeOctree(c, float(resolution_m))
         return cls(tree, float(resolution_m), float(margin_m), None if table_z_m is None else float(table_z_m),
                    int(c.shape[0]), c)
+
+    def to_message(self, header: pb.Header, clearance_m: float) -> pb.Occupancy:
+        """As logged on prospect/plan/occupancy, with the clearance the plan keeps from it: what the
+        sequencer checks corrections against and `prospect check` measures."""
+        msg = pb.Occupancy(resolution_m=self.resolution_m, margin_m=self.margin_m, clearance_m=clearance_m,
+                           has_table=self.table_z_m is not None, table_z_m=self.table_z_m or 0.0)
+        msg.header.CopyFrom(header)
+        to_ndarray(np.asarray(self.centres), out=msg.cells)
+        return msg
+
+    @classmethod
+    def from_message(cls, msg: pb.Occupancy) -> ObjectOccupancy:
+        return cls.from_cells(from_ndarray(msg.cells), msg.resolution_m, margin_m=msg.margin_m,
+                              table_z_m=msg.table_z_m if msg.has_table else None)
 
     def distance(self, shape: coal.ShapeBase, rotation: np.ndarray, centre: np.ndarray, *,
                  below_m: float = math.inf) -> float:

@@ -18,12 +18,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from prospect_flow.errors import ConfigError
 
-__all__ = ["MotionConfig", "PathCheck", "Route", "check_segment", "route", "safe_path"]
+if TYPE_CHECKING:
+    from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy
+    from prospect_flow.kinematics.stewart import StewartGeometry
+    from prospect_flow.planning.viewpoints import ViewpointPlan
+
+__all__ = ["MotionConfig", "PathCheck", "Route", "check_segment", "plan_route", "route", "safe_path"]
 
 Pose = tuple[np.ndarray, np.ndarray]  # translation (3,) m, rotation (3, 3), arm base frame
 Clearance = Callable[[np.ndarray, np.ndarray], float]
@@ -139,11 +145,11 @@ def safe_path(
 class Route:
     """The viewpoints in visiting order with the via poses into each: ``order`` (K,) indices of the
     viewpoints kept, ``paths`` their via poses (before the viewpoint's own pose), ``blocked`` the
-    indices no clear path reaches (with the closest approach of the best candidate, m)."""
+    indices no clear path reaches."""
 
     order: tuple[int, ...]
     paths: tuple[tuple[Pose, ...], ...]
-    blocked: tuple[tuple[int, float], ...]
+    blocked: tuple[int, ...]
     checked: int  # poses checked along all paths
 
 
@@ -165,7 +171,7 @@ def route(
     sequence = list(range(len(tool_poses))) if order is None else [int(i) for i in order]
     kept: list[int] = []
     paths: list[tuple[Pose, ...]] = []
-    blocked: list[tuple[int, float]] = []
+    blocked: list[int] = []
     checked = 0
     for i in sequence:
         previous = kept[-1] if kept else -1
@@ -174,10 +180,47 @@ def route(
                           arriving=lambda t, r, k=i: clearance_at(k, t, r), config=config, top_z_m=top_z_m,
                           reachable=reachable)
         if found is None:
-            blocked.append((i, -math.inf))
+            blocked.append(i)
             continue
         via, check = found
         checked += check.checked
         kept.append(i)
         paths.append(tuple(via))
     return Route(tuple(kept), tuple(paths), tuple(blocked), checked)
+
+
+def plan_route(
+    plan: ViewpointPlan,
+    occupancy: ObjectOccupancy,
+    bodies: EndEffectorBodies,
+    geometry: StewartGeometry,
+    *,
+    config: MotionConfig,
+    top_z_m: float,
+    travel: bool = True,
+) -> Route:
+    """The route of a plan's kept viewpoints: in travel order (`travel`; else the plan's), each with a
+    clear path from the one before, the platform holding the pose it settled at (neutral before the
+    first). In arm-assisted mode the via poses are checked against the arm's IK too (tilted tools may
+    be out of its reach)."""
+    from prospect_flow.kinematics.chain import tool_rotation
+    from prospect_flow.kinematics.collision import clearance
+    from prospect_flow.kinematics.rotations import Pose as RigidPose
+    from prospect_flow.kinematics.stewart import neutral_pose
+    from prospect_flow.planning.ordering import travel_order
+    from prospect_flow.planning.viewpoints import PlanMode, tool_reachable
+
+    tools = [(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i])) for i in range(len(plan))]
+    if not tools:
+        return Route((), (), (), 0)
+    order = travel_order(np.array([t for t, _ in tools]), np.array([r for _, r in tools])) if travel else None
+    platforms = [RigidPose(plan.stewart_translations_m[i], plan.stewart_rotations[i]) for i in range(len(plan))]
+    neutral = RigidPose(*neutral_pose(geometry=geometry))
+    horizon = config.clearance_m + 1e-3  # exact below it: enough to decide
+
+    def clearance_at(k: int, translation: np.ndarray, rotation: np.ndarray) -> float:
+        platform = platforms[k] if k >= 0 else neutral
+        return clearance(occupancy, bodies, RigidPose(translation, rotation), platform, horizon_m=horizon).distance_m
+
+    reachable = tool_reachable if plan.mode is PlanMode.ARM_ASSISTED else None
+    return route(tools, clearance_at, config=config, top_z_m=top_z_m, order=order, reachable=reachable)

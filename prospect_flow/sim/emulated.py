@@ -336,15 +336,21 @@ class RTDEControlOnWorld:
         self.update()
         return 0 if self._motion is not None else -1
 
+    def _along(self) -> tuple[float, Pose]:
+        """How far (0..1) the motion in progress has come by now, and where the tool is: on the straight
+        line from its start to its end (a path's via poses are not followed in between)."""
+        start_ns, start, _, move = self._motion  # type: ignore[misc]
+        f = min(1.0, (self._sim.clock.now_ns() - start_ns) / max(move.duration_ns, 1))
+        turn = matrix_to_rotvec(move.pose.rotation @ start.rotation.T)
+        return f, Pose(start.translation + f * (move.pose.translation - start.translation),
+                       rotvec_to_matrix(f * turn) @ start.rotation)
+
     def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None:  # noqa: N802
         self.update()
         if self._motion is None:
             return
-        start_ns, start, q0, move = self._motion
-        f = min(1.0, (self._sim.clock.now_ns() - start_ns) / max(move.duration_ns, 1))
-        turn = matrix_to_rotvec(move.pose.rotation @ start.rotation.T)
-        here = Pose(start.translation + f * (move.pose.translation - start.translation),
-                    rotvec_to_matrix(f * turn) @ start.rotation)
+        f, here = self._along()
+        _, _, q0, move = self._motion
         self._motion = None
         self._sim.world.place_tool(here, q0 + f * (move.joints_rad - q0))
 
@@ -374,14 +380,7 @@ class RTDEControlOnWorld:
     def tool_pose(self) -> Pose:
         """Where the tool is now (mid-motion: on the straight line, as moveL goes)."""
         self.update()
-        world = self._sim.world
-        if self._motion is None:
-            return world.tool_pose()
-        start_ns, start, _, move = self._motion
-        f = min(1.0, (world.clock.now_ns() - start_ns) / max(move.duration_ns, 1))
-        turn = matrix_to_rotvec(move.pose.rotation @ start.rotation.T)
-        return Pose(start.translation + f * (move.pose.translation - start.translation),
-                    rotvec_to_matrix(f * turn) @ start.rotation)
+        return self._sim.world.tool_pose() if self._motion is None else self._along()[1]
 
 
 class RTDEReceiveOnWorld:
