@@ -2,8 +2,9 @@
 
     python benchmarks/bench_checked_plan.py [--repeats 3]
 
-The raw table-top scene of bench_spectral.py (table, boulder, clutter, flying pixels, a wall), camera
-1 m above it. Timed, per repeat: preprocessing, the occupancy of everything seen (5 mm cells, filled
+The raw table-top scene of bench_spectral.py (table, boulder, clutter, flying pixels, a wall), where the
+sim puts its objects (30 cm in front of the arm base), camera 1 m above it; the planner node's default
+mode (arm-assisted). Timed, per repeat: preprocessing, the occupancy of everything seen (5 mm cells, filled
 5 cm behind), Algorithm 1 with Stewart reachability (ball joints, rods) and 5 mm clearance (rolls
 about the probe axis), the travel order and a checked safe path into every viewpoint; beside it the
 same planning without the checks (no occupancy, no route), measured in the same run. Medians.
@@ -25,7 +26,7 @@ from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.nodes.planner import Params, occupancy
 from prospect_flow.planning.motions import MotionConfig, plan_route
 from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
-from prospect_flow.planning.viewpoints import PlanConfig, plan_viewpoints
+from prospect_flow.planning.viewpoints import PlanConfig, PlanMode, plan_viewpoints
 
 
 def main() -> None:
@@ -35,13 +36,16 @@ def main() -> None:
     args = ap.parse_args()
     import open3d  # noqa: F401  (import cost is not planning time)
 
-    raw = raw_scene(args.points, np.random.default_rng(0))
-    camera = np.array([0.0, 0.0, 1.0])
-    pre = PreprocessConfig(crop_min_m=(-0.6, -0.6, -0.05), crop_max_m=(0.6, 0.6, 0.6))
+    # where the sim puts its objects (sim.scene_center_m): in the UR3's reach, camera 1 m above
+    shift = np.array([0.30, 0.0, 0.0])
+    raw = raw_scene(args.points, np.random.default_rng(0)) + shift
+    camera = shift + [0.0, 0.0, 1.0]
+    pre = PreprocessConfig(crop_min_m=tuple(shift + (-0.6, -0.6, -0.05)), crop_max_m=tuple(shift + (0.6, 0.6, 0.6)))
     g = StewartGeometry.prospect()
     bodies = EndEffectorBodies.from_geometry(g)
     home = (0.0, 0.0, float(g.neutral_height))
-    config = PlanConfig(voxel_size_m=0.01, arm_offset_m=home, stewart_home_m=home)
+    # the planner node's: the default mode, the arm point the platform's home height above the tip
+    config = PlanConfig(voxel_size_m=0.01, arm_offset_m=home, stewart_home_m=home, mode=PlanMode(Params().mode))
     plain, checked, last = [], [], None
     for _ in range(args.repeats):
         t0 = time.perf_counter()

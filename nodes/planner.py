@@ -98,7 +98,8 @@ def _xyz(out, v: np.ndarray) -> None:
 
 
 _LEVEL_COS = math.cos(math.radians(10.0))
-_DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE, DropReason.COLLISION: pb.DROP_COLLISION}
+_DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE, DropReason.COLLISION: pb.DROP_COLLISION,
+          DropReason.ARM_UNREACHABLE: pb.DROP_ARM_UNREACHABLE}
 
 
 class Planner(Node):

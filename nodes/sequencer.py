@@ -8,6 +8,11 @@ integrate a raw spectrum -> publish the acquisition (measured probe pose + ToF) 
 Written as a coroutine: each step yields the requests to publish and what reply it waits for; the
 node feeds replies in and turns a missed deadline (on its clock) into a skipped viewpoint with a
 reason. Every path out of a viewpoint, and out of the scan, leaves the lamps off.
+
+A contact (prospect/safety/contact: a motion touched the scene and stopped short) aborts the scan
+(``on_contact = "abort"``, the default: a lab's sample is irreplaceable) without moving the platform
+to its safe pose (moving while touching the rock could push into it), or fails the viewpoint it
+happened at with SKIP_CONTACT (``on_contact = "skip"``).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prospect_flow import topics
-from prospect_flow.errors import KinematicsError
+from prospect_flow.errors import ConfigError, KinematicsError
 from prospect_flow.kinematics.chain import probe_in_base
 from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
 from prospect_flow.kinematics.rotations import Pose
@@ -33,6 +38,16 @@ from prospect_flow.runtime.node import Node
 
 KINEMATICS_ERRORS = topics.NODE_ERROR.key_for("kinematics")
 PLANNER_ERRORS = topics.NODE_ERROR.key_for("planner")
+ON_CONTACT = ("abort", "skip")
+_DURING = {pb.MOTION_ARM: "an arm motion", pb.MOTION_PLATFORM: "a platform motion"}
+
+
+def describe_contact(contact: pb.Contact) -> str:
+    """E.g. "platform 1.2 mm into the scene at viewpoint 7 during a platform motion"."""
+    h = contact.header
+    where = f" at viewpoint {h.viewpoint_index}" if h.HasField("viewpoint_index") else ""
+    return (f"{contact.body} {contact.depth_m * 1e3:.1f} mm into the {contact.obstacle}{where} "
+            f"during {_DURING.get(contact.during, 'a motion')}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +64,11 @@ class Params:
     heartbeat_timeout: int = 5
     resume_timeout: int = 60  # heartbeats to wait for a device node that stopped answering to come back
     plan_timeout: int = 120  # heartbeats to wait for the camera frame and the plan
+    on_contact: str = "abort"  # a contact during the scan: "abort" it (lamps off, nothing moves) | "skip" the viewpoint
+
+    def __post_init__(self) -> None:
+        if self.on_contact not in ON_CONTACT:
+            raise ConfigError(f"on_contact: expected 'abort' or 'skip', got {self.on_contact!r}")
 
 
 class StepFailed(Exception):
@@ -132,6 +152,7 @@ class Sequencer(Node):
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
         KINEMATICS_ERRORS, PLANNER_ERRORS, topics.HEALTH.key, topics.NODE_INFO.key, topics.OCCUPANCY.key,
+        topics.CONTACT.key,
     )
     outputs = (
         topics.SCAN_PROGRESS.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
@@ -155,6 +176,8 @@ class Sequencer(Node):
         self.clearance_m = 0.0
         self.bodies = EndEffectorBodies.from_geometry(self.geometry)
         self.skips: Counter[int] = Counter()
+        self.viewpoint: int | None = None  # the viewpoint being acquired
+        self.failing: StepFailed | None = None  # why it is being skipped (a contact reported meanwhile replaces it)
 
     # -- the node ------------------------------------------------------------------------------
     def on_message(self, topic, msg):
@@ -168,6 +191,8 @@ class Sequencer(Node):
         if topics.intersects(topics.NODE_INFO.key, topic):  # who publishes what: for the watchdog's reasons
             self.watchdog.on_info(msg)
             return []
+        if topic == topics.CONTACT.key:
+            return self._on_contact(msg)
         if topic == topics.OCCUPANCY.key:  # what a normal correction must keep clear of
             self.occupancy, self.clearance_m = ObjectOccupancy.from_message(msg), msg.clearance_m
             return []
@@ -222,6 +247,31 @@ class Sequencer(Node):
 
     def _throw(self, error: StepFailed):
         return self._advance([], error=error)
+
+    def _on_contact(self, contact: pb.Contact):
+        """A motion touched the scene and stopped short: abort the scan, or fail the viewpoint it happened
+        at (joined by the viewpoint index; the arm's refusal of the move may have come first)."""
+        if self.script is None or self.ended:
+            return []  # not during a scan: the log has it (prospect check)
+        h = contact.header
+        at = h.viewpoint_index if h.HasField("viewpoint_index") else None
+        detail = f"contact: {describe_contact(contact)}"
+        failing = self.failing if at is not None and at == self.viewpoint else None
+        if failing is not None:  # counted as skipped for the refusal: the contact is why
+            self.summary["skipped"] -= 1
+            self.skips[failing.reason] -= 1
+            if not self.skips[failing.reason]:
+                del self.skips[failing.reason]
+        if self.params.on_contact == "abort":
+            return self._throw(_Abort(pb.SKIP_CONTACT, detail))
+        if failing is not None:
+            self.summary["skipped"] += 1
+            self.skips[pb.SKIP_CONTACT] += 1
+            self.failing = StepFailed(pb.SKIP_CONTACT, detail)
+            return []
+        if at is not None and at == self.viewpoint:
+            return self._throw(StepFailed(pb.SKIP_CONTACT, detail))
+        return []  # not the viewpoint being acquired: nothing left to fail (the log has it)
 
     def _silent(self, step: Step) -> StepFailed:
         """Why a step got no answer for its heartbeat budget: a node gone silent (or restarted, which
@@ -324,32 +374,43 @@ class Sequencer(Node):
             yield Step([self._progress(pb.SCAN_FINISHED)])
         except StepFailed as e:
             node = e.node if isinstance(e, DeviceLost) else ""
-            yield Step([self._progress(pb.SCAN_ABORTED, skip=e.reason, node=node, detail=str(e)), self._safe_pose()])
+            aborted = [self._progress(pb.SCAN_ABORTED, skip=e.reason, node=node, detail=str(e))]
+            if e.reason != pb.SKIP_CONTACT:  # after a contact nothing moves: it could push into the rock
+                aborted.append(self._safe_pose())
+            yield Step(aborted)
             yield self._lamps(False, self._header())
 
     def _acquire(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
         """One viewpoint: skipped with a reason if a step fails; if a device node went silent, wait
         for it to come back and retry once (a node that does not come back ends the scan)."""
-        for attempt in (1, 2):
-            try:
-                yield from self._viewpoint(vp)
-                return
-            except DeviceLost as e:
-                if attempt == 2:
-                    raise
-                yield from self._wait_for(e.node, vp.index)
-            except StepFailed as e:
-                if isinstance(e, _Abort):
-                    raise
-                self.summary["skipped"] += 1
-                self.skips[e.reason] += 1
+        self.viewpoint = vp.index
+        try:
+            for attempt in (1, 2):
                 try:
-                    yield self._lamps(False, self._header(vp.index))
-                except DeviceLost as lost:
-                    yield from self._wait_for(lost.node, vp.index)
-                skipped = self._progress(pb.SCAN_VIEWPOINT_SKIPPED, viewpoint=vp.index, skip=e.reason, detail=str(e))
-                yield Step([skipped])
-                return
+                    yield from self._viewpoint(vp)
+                    return
+                except DeviceLost as e:
+                    if attempt == 2:
+                        raise
+                    yield from self._wait_for(e.node, vp.index)
+                except StepFailed as e:
+                    if isinstance(e, _Abort):
+                        raise
+                    self.summary["skipped"] += 1
+                    self.skips[e.reason] += 1
+                    self.failing = e
+                    try:
+                        yield self._lamps(False, self._header(vp.index))
+                    except DeviceLost as lost:
+                        yield from self._wait_for(lost.node, vp.index)
+                    finally:
+                        e, self.failing = self.failing or e, None
+                    skipped = self._progress(pb.SCAN_VIEWPOINT_SKIPPED, viewpoint=vp.index, skip=e.reason,
+                                             detail=str(e))
+                    yield Step([skipped])
+                    return
+        finally:
+            self.viewpoint = None
 
     def _wait_for(self, node: str, viewpoint: int) -> Generator[Step, list, None]:
         """Lamps off and the platform to its safe pose (sent, not awaited), then wait for `node`."""

@@ -4,6 +4,11 @@ On hardware each device is its own node; in simulation the devices share one wor
 changes what the ToF sensors and the spectrometer see), so one process hosts them all, with the
 same topics and the same handlers (nodes/devices.py) as the hardware nodes. The rig owns the sim
 clock: every device call advances it, and the node publishes it after every reply.
+
+The world checks every motion against the scene's true surface (prospect_flow.sim.world): a motion
+that would touch stops short, the lamps go off, and the node publishes a Contact (prospect/safety/contact,
+with the ids of the command whose motion it was) right after that command's reply, and the lamps'
+state (an unsolicited LampState) when it simulates them.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from prospect_flow.errors import ConfigError
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart import N_LEGS
 from prospect_flow.messages import pb
-from prospect_flow.messages.geometry import from_pose
+from prospect_flow.messages.geometry import from_pose, to_pose
 from prospect_flow.nodes.devices import (
     REFERENCE_COVERS,
     ArmHandler,
@@ -30,6 +35,7 @@ from prospect_flow.nodes.devices import (
 )
 from prospect_flow.runtime.clock import ManualClock
 from prospect_flow.runtime.node import Node
+from prospect_flow.sim.contact import Motion
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,14 +43,15 @@ class Params:
     realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
 
 
-# device -> what it publishes (its inputs are the keys of its handlers)
+# device -> what it publishes (its inputs are the keys of its handlers); the moving ones, their contacts
 _DEVICE_OUTPUTS = {
-    "servo": (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo")),
+    "servo": (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo"), topics.CONTACT.key),
     "tof_lamp": (topics.LAMP_STATE.key, topics.TOF_RANGES.key),
     "spectrometer": (topics.SPECTRUM_RAW.key,),
-    "arm": (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key),
+    "arm": (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.CONTACT.key),
     "camera": (topics.CAMERA_POINTS.key, topics.TF.key),
 }
+_MOTIONS = {Motion.ARM: pb.MOTION_ARM, Motion.PLATFORM: pb.MOTION_PLATFORM}
 
 
 def _outputs(devices) -> tuple[str, ...]:
@@ -110,6 +117,7 @@ class Sim(Node):
         if "arm" not in simulated:
             self.following[topics.ARM_STATE.key] = self._follow_arm
         self.inputs, self.outputs = (*self.handlers, *self.following), _outputs(simulated)
+        self.lamps_simulated = "tof_lamp" in simulated
 
     def close(self) -> None:
         self.rig.close()
@@ -131,10 +139,31 @@ class Sim(Node):
             follow(msg)
             return []
         out = self.handlers[topic](msg)
+        out += self._contacts(msg.header)
         now = self.rig.clock.now_ns()
         if self.params.realtime > 0:
             self._pace(now)
         return [*out, (topics.CLOCK.key, pb.Clock(stamp_ns=now, rate=self.params.realtime))]
+
+    def _contacts(self, header: pb.Header) -> list:
+        """The contacts the last request's motion made (with its ids, stamped when they happened), then
+        the lamps' state: the world switched them off."""
+        world = self.rig.world
+        out = []
+        for event in world.drain_contacts():
+            contact = pb.Contact(body=event.body, obstacle=event.obstacle, depth_m=event.depth_m,
+                                 during=_MOTIONS[event.during])
+            contact.header.CopyFrom(header)
+            contact.header.stamp_ns = event.stamp_ns
+            to_pose(event.tool_pose.translation, event.tool_pose.rotation, out=contact.tool_pose)
+            to_pose(event.platform_pose.translation, event.platform_pose.rotation, out=contact.platform_pose)
+            out.append((topics.CONTACT.key, contact))
+        if out and self.lamps_simulated:
+            lamps = pb.LampState(command_id=0, on=world.lamps_on, output_fraction=1.0 if world.lamps_on else 0.0)
+            lamps.header.CopyFrom(header)
+            lamps.header.stamp_ns = self.rig.clock.now_ns()
+            out.append((topics.LAMP_STATE.key, lamps))
+        return out
 
     def _pace(self, sim_now_ns: int) -> None:
         """Hold the reply until wall time catches up with sim time / realtime (wall pacing only: no

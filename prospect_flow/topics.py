@@ -60,12 +60,14 @@ ASSOCIATION = Topic("prospect/association", pb.Association, "points inside the a
 SPECTRAL_CLOUD = Topic("prospect/cloud/spectral", pb.SpectralCloud, "the 4D cloud")
 ACQUISITION = Topic("prospect/acquisition", pb.Acquisition, "probe pose and ToF of one acquisition")
 ESTOP = Topic("prospect/estop", pb.EStop, "every actuator node stops within one cycle")
+CONTACT = Topic("prospect/safety/contact", pb.Contact,
+                "the end effector or the arm touched the scene (the sim, against the true surface)")
 
 CATALOGUE: tuple[Topic, ...] = (
     CLOCK, HEALTH, NODE_INFO, NODE_ERROR, SCAN_COMMAND, SCAN_PROGRESS, ESTOP, SERVO_COMMAND, SERVO_STATE,
     STEWART_TARGET, STEWART_MEASURED, TOF_REQUEST, TOF_RANGES, LAMP_COMMAND, LAMP_STATE, SPECTRUM_REQUEST, SPECTRUM_RAW,
     SPECTRUM_REFERENCE, SPECTRUM_CALIBRATED, CAMERA_REQUEST, CAMERA_POINTS, OBJECT_CLOUD, PLAN, OCCUPANCY, ARM_COMMAND,
-    ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD,
+    ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD, CONTACT,
 )
 
 register(*CATALOGUE)

@@ -14,15 +14,16 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from prospect_flow import topics
-from prospect_flow.errors import ConfigError, KinematicsError
+from prospect_flow.errors import ConfigError, KinematicsError, PlanningError
+from prospect_flow.kinematics.arm import UR3_HOME_RAD
 from prospect_flow.kinematics.chain import ARM_TO_TOOL, probe_in_base
-from prospect_flow.kinematics.collision import Clearance, EndEffectorBodies, ObjectOccupancy, clearance
+from prospect_flow.kinematics.collision import Clearance, EndEffectorBodies, ObjectOccupancy, clearance, clearances
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart import StewartGeometry, inverse_kinematics, neutral_pose
 from prospect_flow.kinematics.tof import ToFLayout
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, point_cloud, to_pose
-from prospect_flow.planning.viewpoints import DropReason, PlanConfig, plan_viewpoints
+from prospect_flow.planning.viewpoints import DropReason, PlanConfig, arm_model, plan_viewpoints
 from prospect_flow.rig.document import default_document
 from prospect_flow.runtime.bus import InProcessBus
 
@@ -162,20 +163,25 @@ TILT = math.radians(30.0)
 HOME = (0.0, 0.0, float(G.neutral_height))  # consistent: the platform origin lands on the tip
 
 
+X0 = -0.30  # the scene stands in the arm's reach, clear of its base, the wall on its far side
+
+
 def tilted_patch_and_wall(wall_x):
-    """A plane patch tilted 30° (its normal towards +x, up) and a tall one-sided wall at x = wall_x."""
+    """A plane patch tilted 30° (its normal towards +x, up) around x = X0 and a tall one-sided wall at
+    x = X0 + wall_x."""
     u = np.array([math.cos(TILT), 0.0, -math.sin(TILT)])
     a, b = np.meshgrid(np.arange(-0.06, 0.0601, 0.002), np.arange(-0.03, 0.0301, 0.002), indexing="ij")
-    patch = a.reshape(-1, 1) * u + b.reshape(-1, 1) * [0.0, 1.0, 0.0] + [0.0, 0.0, 0.1]
+    patch = a.reshape(-1, 1) * u + b.reshape(-1, 1) * [0.0, 1.0, 0.0] + [X0, 0.0, 0.1]
     y, z = np.meshgrid(np.arange(-0.12, 0.1201, 0.003), np.arange(0.0, 0.3001, 0.003), indexing="ij")
-    wall = np.column_stack([np.full(y.size, wall_x), y.ravel(), z.ravel()])
+    wall = np.column_stack([np.full(y.size, X0 + wall_x), y.ravel(), z.ravel()])
     return patch, wall
 
 
 @pytest.fixture(scope="module")
 def walled():
     patch, wall = tilted_patch_and_wall(-0.06)
-    seen = ObjectOccupancy.from_cloud(np.vstack([patch, wall]), [0.5, 0.0, 0.6], resolution_m=0.004, table_z_m=0.0)
+    seen = ObjectOccupancy.from_cloud(np.vstack([patch, wall]), [X0 + 0.5, 0.0, 0.6], resolution_m=0.004,
+                                      table_z_m=0.0)
     config = PlanConfig(voxel_size_m=0.01, arm_offset_m=HOME, stewart_home_m=HOME)
     plan = plan_viewpoints(patch, geometry=G, config=config, reachable=accept_all, occupancy=seen)
     return patch, seen, config, plan
@@ -196,8 +202,9 @@ def test_the_planner_drops_what_touches_the_wall_and_keeps_nothing_closer_than_t
     collided = [d for d in plan.dropped if d.reason is DropReason.COLLISION]
     assert collided and len(plan) > 10
     for d in collided:
-        assert re.fullmatch(r"(probe|platform|base|horn \d|rod \d) \d+\.\d mm (from|into) the (object|table) "
-                            r"\(clearance 5 mm; 12 rolls about the probe axis tried\)", d.detail), d.detail
+        assert re.fullmatch(r"(probe|platform|base|horn \d|rod \d|arm \w+_link) \d+\.\d mm (from|into) the "
+                            r"(object|table) \(clearance 5 mm; (12 rolls about the probe axis tried|no roll about "
+                            r"the probe axis moves the (probe|platform))\)", d.detail), d.detail
     for i in range(len(plan)):
         assert _viewpoint_clearance(seen, plan, i).distance_m >= config.clearance_m
     without = plan_viewpoints(walled[0], geometry=G, config=config, reachable=accept_all)
@@ -213,7 +220,14 @@ def test_a_roll_about_the_probe_axis_keeps_a_viewpoint_whose_base_hit_the_wall(w
     for i in rolled:
         upright_t = plan.tips[i] + HOME  # the viewpoint as Algorithm 1 planned it: tool z straight down
         at_zero = _viewpoint_clearance(seen, plan, i, tool_r=ARM_TO_TOOL, tool_t=upright_t)
-        assert at_zero.distance_m < config.clearance_m and at_zero.body == "base"
+        # unrolled, the base hit the wall, or the arm did (or could not stand there)
+        arm = arm_model()
+        reach = arm.inverse(upright_t, ARM_TO_TOOL, q0=UR3_HOME_RAD)
+        arm_hit = not reach.success or clearance(
+            seen, EndEffectorBodies.from_geometry(G), Pose(upright_t, ARM_TO_TOOL),
+            Pose(plan.stewart_translations_m[i], plan.stewart_rotations[i]),
+            arm_links=arm.links(reach.q)).distance_m < config.clearance_m
+        assert (at_zero.distance_m < config.clearance_m and at_zero.body == "base") or arm_hit
         assert _viewpoint_clearance(seen, plan, i).distance_m >= config.clearance_m
         # the probe still looks along its planned ray: only the end effector turned about it
         tip, rot = probe_in_base(plan.arm_positions_m[i], plan.arm_rotations[i] @ ARM_TO_TOOL,
@@ -257,11 +271,13 @@ def test_the_planner_node_keeps_viewpoints_clear_of_a_wall_beside_the_dome():
     dome = d[d[:, 2] > 0.08] * 0.06
     y, z = np.meshgrid(np.arange(-0.075, 0.0751, 0.003), np.arange(0.003, 0.1201, 0.003), indexing="ij")
     wall = np.column_stack([np.full(y.size, 0.075), y.ravel(), z.ravel()])  # 1.5 cm from the dome
-    camera_t, camera_r = np.array([-0.3, 0.0, 0.5]), Rotation.from_euler("y", 2.6).as_matrix()
+    at = np.array([0.3, 0.0, 0.0])  # in the arm's reach, clear of its base
+    table, dome, wall = table + at, dome + at, wall + at
+    camera_t, camera_r = np.array([-0.3, 0.0, 0.5]) + at, Rotation.from_euler("y", 2.6).as_matrix()
     msg = point_cloud((np.vstack([table, dome, wall]) - camera_t) @ camera_r, stamp_ns=5, frame_id="base")
     to_pose(camera_t, camera_r, out=msg.pose)
     bus = InProcessBus()
-    # Algorithm 1's mode: the dome stands at the arm base, where the arm-assisted mode's UR3 check refuses it
+    # Algorithm 1's mode
     default_document().with_nodes(["planner"]).with_overrides({"planner": {"mode": '"normal"'}}).host("planner", bus)
     got = []
     bus.subscribe(topics.PLAN.key, lambda e: got.append(e.decode()))
@@ -280,3 +296,64 @@ def test_the_planner_node_keeps_viewpoints_clear_of_a_wall_beside_the_dome():
         ik = inverse_kinematics(platform.translation, platform.rotation, G)
         got = clearance(seen, bodies, Pose(*from_pose(v.arm_pose)), platform, ik.angles if bool(ik.reachable) else None)
         assert got.distance_m >= 0.005 - 1e-3, got  # the node's table plane is fitted: 1 mm of slack
+
+
+def _arm_clearance(seen, plan, i):
+    """The arm's clearance at kept viewpoint i: its links at the closed-form IK nearest the home joints."""
+    arm = arm_model()
+    t, r = plan.arm_positions_m[i], plan.arm_rotations[i] @ ARM_TO_TOOL
+    reach = arm.inverse(t, r, q0=UR3_HOME_RAD)
+    assert reach.success
+    platform = Pose(plan.stewart_translations_m[i], plan.stewart_rotations[i])
+    return clearance(seen, EndEffectorBodies.from_geometry(G), Pose(t, r), platform, arm_links=arm.links(reach.q))
+
+
+def test_the_arm_links_keep_the_clearance_and_a_wall_the_arm_would_reach_over_drops_viewpoints(walled):
+    _, seen, config, plan = walled
+    for i in range(len(plan)):
+        assert _arm_clearance(seen, plan, i).distance_m >= config.clearance_m
+    # the same scene on the arm's other side: the wall now stands between the arm's base and the patch
+    patch, wall = tilted_patch_and_wall(-0.06)
+    away = np.array([-2.0 * X0, 0.0, 0.0])
+    patch, wall = patch + away, wall + away
+    blocked = ObjectOccupancy.from_cloud(np.vstack([patch, wall]), [-X0 + 0.5, 0.0, 0.6], resolution_m=0.004,
+                                         table_z_m=0.0)
+    with pytest.raises(PlanningError, match="all 112 viewpoints were dropped"):
+        plan_viewpoints(patch, geometry=G, config=config, reachable=accept_all, occupancy=blocked)
+    # the end effector alone would have been clear of it: it is the arm that drops them
+    without_arm = plan_viewpoints(patch, geometry=G, config=dataclasses.replace(config, check_arm=False),
+                                  reachable=accept_all, occupancy=blocked)
+    assert len(without_arm) > 10
+
+
+def test_the_closed_form_table_and_the_broad_phase_agree_with_coal_everywhere():
+    rng = np.random.default_rng(3)
+    cloud = rng.normal([0.3, 0.0, 0.05], [0.04, 0.04, 0.02], (3000, 3))
+    seen = ObjectOccupancy.from_cloud(cloud, [0.3, 0.0, 0.6], resolution_m=0.005, table_z_m=0.0)
+    bodies = EndEffectorBodies.from_geometry(G)
+    arm = arm_model()
+    platform = Pose(*neutral_pose(geometry=G))
+    n = 40
+    tool_t = rng.uniform([0.15, -0.15, 0.03], [0.45, 0.15, 0.30], (n, 3))
+    tool_r = Rotation.from_rotvec(rng.normal(0, 0.5, (n, 3))).as_matrix() @ ARM_TO_TOOL
+    qs, ok = arm.solve_along(tool_t, tool_r, UR3_HOME_RAD)
+    links = [arm.links(q) for q in qs]
+    got = clearances(seen, bodies, tool_t, tool_r, platform, arm_links=arm.links_many(qs))
+    table = coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0)
+    for i in range(n):
+        exact = []  # every body, every obstacle, by coal alone
+        placed = [(name, bodies.shape(name), rot, c) for name, rot, c in
+                  bodies.placed(Pose(tool_t[i], tool_r[i]), platform)]
+        placed += [(link.name, link.shape, link.rotation, link.centre) for link in links[i]]
+        for name, shape, rot, c in placed:
+            tf = coal.Transform3s(rot, c)
+            exact.append(coal.distance(seen.tree, coal.Transform3s(), shape, tf, coal.DistanceRequest(),
+                                       coal.DistanceResult()))
+            if not (name.startswith("arm") and not next(k for k in links[i] if k.name == name).meets_table):
+                exact.append(coal.distance(table, coal.Transform3s(), shape, tf, coal.DistanceRequest(),
+                                           coal.DistanceResult()))
+        if min(exact) > 0:
+            assert got[i].distance_m == pytest.approx(min(exact), abs=1e-6), i
+        else:  # overlapping: coal's depth depends on the query's bound, the sign does not
+            assert got[i].distance_m <= 0, i
+    assert ok.sum() > n // 2  # most poses are in the arm's reach: the links were placed there

@@ -82,7 +82,7 @@ def test_ik_from_a_nearby_start_stays_close():
 
 def test_unreachable_target_is_reported_not_returned():
     far = ARM.inverse(np.array([1.5, 0.0, 0.2]), np.eye(3), restarts=2)
-    assert not far.success and "no joint solution" in far.reason
+    assert not far.success and "out of the arm's reach" in far.reason  # the closed form: no solution at all
     assert far.position_error > 0.5
     with pytest.raises(UnreachablePoseError, match="unreachable"):
         far.raise_if_failed()

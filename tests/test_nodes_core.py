@@ -68,19 +68,22 @@ def test_kinematics_measures_the_platform_pose_from_present_ticks():
     assert np.allclose(mr, r, atol=2e-2)
 
 
+AT = np.array([0.3, 0.0, 0.0])  # the scene's centre: in the arm's reach, clear of its base
+
+
 def _scene(rng):
     table = np.column_stack([rng.uniform(-0.3, 0.3, 20000), rng.uniform(-0.3, 0.3, 20000), np.zeros(20000)])
     d = rng.normal(size=(8000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     ball = d * 0.06 + [0.0, 0.0, 0.06]
     ball = ball[ball[:, 2] > 0.005]
-    return np.vstack([table, ball])
+    return np.vstack([table, ball]) + AT
 
 
 def test_planner_publishes_object_cloud_and_plan_in_the_cloud_pose_frame():
     rng = np.random.default_rng(1)
     pts = _scene(rng)
-    camera_t = np.array([0.4, 0.0, 0.5])
+    camera_t = np.array([0.4, 0.0, 0.5]) + AT
     camera_r = Rotation.from_euler("y", 0.3).as_matrix()
     in_camera = (pts - camera_t) @ camera_r  # the same points as the camera sees them
     msg = point_cloud(in_camera, stamp_ns=5, frame_id="base")
@@ -142,7 +145,7 @@ def test_planned_arm_and_stewart_poses_put_the_probe_on_the_planned_viewpoint():
     from prospect_flow.kinematics.chain import probe_in_base
 
     rng = np.random.default_rng(3)
-    camera_t, camera_r = np.array([-0.3, 0.0, 0.5]), Rotation.from_euler("y", 2.6).as_matrix()  # looking at the ball
+    camera_t, camera_r = np.array([-0.3, 0.0, 0.5]) + AT, Rotation.from_euler("y", 2.6).as_matrix()  # at the ball
     msg = point_cloud((_scene(rng) - camera_t) @ camera_r, stamp_ns=5, frame_id="base")
     to_pose(camera_t, camera_r, out=msg.pose)
     bus = InProcessBus()

@@ -11,10 +11,10 @@ DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down at the object
 
 def wall_clearance(x_wall=0.0, top=0.10, thickness=0.01):
     """Distance from the tool point to a wall x in [x_wall, x_wall + thickness], z <= top (a fin on the table)."""
-    def clearance(t, r):
-        dx = max(x_wall - t[0], 0.0, t[0] - (x_wall + thickness))
-        dz = max(t[2] - top, 0.0)
-        return float(np.hypot(dx, dz))
+    def clearance(t, r):  # (n, 3), (n, 3, 3) -> (n,)
+        dx = np.maximum(np.maximum(x_wall - t[:, 0], 0.0), t[:, 0] - (x_wall + thickness))
+        dz = np.maximum(t[:, 2] - top, 0.0)
+        return np.hypot(dx, dz)
     return clearance
 
 
@@ -37,7 +37,7 @@ def test_no_clear_path_is_none_and_the_check_step_is_at_most_5_mm():
     a, b = (np.array([-0.1, 0.0, 0.05]), DOWN), (np.array([0.005, 0.0, 0.05]), DOWN)  # the target is in the fin
     assert safe_path(a, b, clearance=wall_clearance(top=0.15), config=MotionConfig(), top_z_m=0.15) is None
     seen = []
-    check_segment(a, (np.array([0.1, 0.0, 0.05]), DOWN), lambda t, r: seen.append(t[0]) or 1.0,
+    check_segment(a, (np.array([0.1, 0.0, 0.05]), DOWN), lambda t, r: seen.extend(t[:, 0]) or np.ones(len(t)),
                   step_m=0.005, step_rad=0.05)
     assert np.max(np.diff(seen)) <= 0.005 + 1e-12 and seen[0] == -0.1 and seen[-1] == pytest.approx(0.1)
     with pytest.raises(ConfigError, match="step_m"):

@@ -10,11 +10,13 @@ import pytest
 from prospect_flow import topics
 from prospect_flow.apps.check import check
 from prospect_flow.apps.scan import run_scan
+from prospect_flow.kinematics.arm import UR3_HOME_RAD
 from prospect_flow.kinematics.collision import EndEffectorBodies
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose
 from prospect_flow.planning.motions import check_segment
+from prospect_flow.planning.viewpoints import arm_model
 from prospect_flow.rig.config import sim_world
 from prospect_flow.rig.document import document_from_recording
 from prospect_flow.runtime.recording import RecordingReader
@@ -24,20 +26,33 @@ CLEARANCE_M = 0.005
 
 
 def true_clearances(recording) -> tuple[list[float], list[float]]:
-    """Clearance (m) to the true scene surface of every acquisition and of every arm path (sampled
-    every 5 mm, the platform as last measured), from the recording and its scan document."""
+    """Clearance (m) of the end effector and the arm's links to the true scene surface at every
+    acquisition and along every arm path (sampled every 5 mm, the platform as last measured), from
+    the recording and its scan document."""
     with RecordingReader(recording) as r:
         doc = document_from_recording(r.metadata(), source=str(recording))
         log = [(m.envelope.topic, m.envelope.decode()) for m in r.messages(
             [topics.ACQUISITION.key, topics.ARM_COMMAND.key, topics.ARM_STATE.key, topics.STEWART_MEASURED.key])]
     world = sim_world(doc.rig, seed=doc.seed)
     contact = SceneContact(world.scene, EndEffectorBodies.from_geometry(doc.rig.stewart))
+    ur3 = arm_model()  # the arm's links too, at its joints as a Cartesian move takes them from home
+    q = np.array(UR3_HOME_RAD)
     acquisitions, paths = [], []
     arm = platform = None
+
+    def along(ts, rs, p):
+        nonlocal q
+        qs, ok = ur3.solve_along(ts, rs, q)
+        assert ok.all()  # the arm reached every pose it was sent through
+        q = qs[-1]
+        return np.array([contact.clearance(Pose(t, r), p, arm_links=ur3.links(qk)).distance_m
+                         for t, r, qk in zip(ts, rs, qs, strict=True)])
+
     for topic, msg in log:
         if topic == topics.ACQUISITION.key:
-            acquisitions.append(contact.clearance(Pose(*from_pose(msg.arm_pose)),
-                                                  Pose(*from_pose(msg.stewart_pose))).distance_m)
+            tool = Pose(*from_pose(msg.arm_pose))
+            acquisitions.append(float(along(tool.translation[None], tool.rotation[None],
+                                            Pose(*from_pose(msg.stewart_pose)))[0]))
         elif topic == topics.ARM_STATE.key:
             arm = from_pose(msg.pose)
         elif topic == topics.STEWART_MEASURED.key:
@@ -45,8 +60,7 @@ def true_clearances(recording) -> tuple[list[float], list[float]]:
         elif arm is not None and platform is not None:
             poses = [arm, *(from_pose(w) for w in msg.waypoints), from_pose(msg.target)]
             for a, b in zip(poses, poses[1:], strict=False):
-                d, _, _ = check_segment(a, b, lambda t, rot, p=platform: contact.clearance(Pose(t, rot), p).distance_m,
-                                        step_m=0.005, step_rad=0.05)
+                d, _, _ = check_segment(a, b, lambda t, rot, p=platform: along(t, rot, p), step_m=0.005, step_rad=0.05)
                 paths.append(d)
     return acquisitions, paths
 

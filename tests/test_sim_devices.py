@@ -156,8 +156,9 @@ def test_tof_board_contract_and_ranges():
         tilts.append(float(est.tilt))
     assert np.mean(tilts) == pytest.approx(0.21, abs=0.04)
 
-    # looking at the sky: no target
-    rig.arm.move_tool(*rig.tool_pose_for_probe(rig.scene.landmarks["patch:red"] + [0, 0, 0.03], [0.0, 0.0, 1.0]))
+    # looking at the sky: no target (up from the chart first: turning over it would sweep the platform into it)
+    probe_over(rig, rig.scene.landmarks["patch:neutral 8"], 0.30)
+    rig.arm.move_tool(*rig.tool_pose_for_probe(rig.scene.landmarks["patch:red"] + [0, 0, 0.30], [0.0, 0.0, 1.0]))
     assert np.all(rig.tof_lamp.read_ranges().status != VL53L4CDStatus.VALID)
 
 

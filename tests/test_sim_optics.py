@@ -11,6 +11,7 @@ from prospect_flow.errors import CalibrationError, DriverError
 from prospect_flow.kinematics.rotations import rotvec_to_matrix
 from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.sim import SimRig, SimRigConfig
+from prospect_flow.sim.config import RoomLightSimConfig, SpectrometerSimConfig
 from prospect_flow.spectral.calibration import RawSpectrum, ReferenceKind, calibrate, make_reference
 from prospect_flow.spectral.sam import sam as spectral_angle
 
@@ -22,6 +23,13 @@ RED_NEIGHBOURS = ("green", "yellow", "moderate red", "neutral 6.5")
 
 def checker_rig(**kwargs) -> SimRig:
     return SimRig(SimRigConfig(scene="checker", n_points=150_000, **kwargs), geometry=StewartGeometry.prospect())
+
+
+# the tests below that are about mixing, calibration, dark current or the lamps switch off the physics they
+# are not about: the grey specular lobe (a SAM floor at nominal) and the room light (a signal with lamps off);
+# tests/test_sim_physics.py tests those
+MATTE = SpectrometerSimConfig(specular=False)
+DARK_ROOM = RoomLightSimConfig(illuminance_lux=0.0)
 
 
 def over(rig: SimRig, patch: str, height: float, axis=DOWN) -> None:
@@ -61,7 +69,7 @@ def references(rig: SimRig):
 
 
 def test_raising_the_probe_over_a_patch_mixes_in_neighbours_and_lowers_the_signal():
-    rig = checker_rig()
+    rig = checker_rig(spectrometer=MATTE)
     red = rig.scene.endmembers[rig.scene.endmember_names.index("red")]
     lamps_warm(rig)
     dark, white = references(rig)
@@ -88,7 +96,7 @@ def test_raising_the_probe_over_a_patch_mixes_in_neighbours_and_lowers_the_signa
 
 
 def test_calibrated_patch_reflectance_matches_the_chart():
-    rig = checker_rig()
+    rig = checker_rig(spectrometer=MATTE)
     lamps_warm(rig)
     dark, white = references(rig)
     wl = rig.spectrometer.wavelengths_nm
@@ -128,7 +136,7 @@ def test_tilting_the_probe_spreads_the_footprint(pivot):
 
 
 def test_dark_frames_are_dark_current_scaling_with_integration_time():
-    rig = checker_rig()
+    rig = checker_rig(room_light=DARK_ROOM)
     spec = rig.spectrometer
     over(rig, "white 9.5", 0.030)  # lamps off over the brightest patch: still dark only
     frames = {}
@@ -176,7 +184,7 @@ def test_integration_time_scales_signal_and_saturates_at_max_count():
 
 
 def test_lamps_warm_up_with_their_time_constant():
-    rig = checker_rig()
+    rig = checker_rig(room_light=DARK_ROOM)
     spec = rig.spectrometer
     rig.place_reference("white")
     wl = spec.wavelengths_nm

@@ -76,14 +76,15 @@ def test_boulder_is_gypsum_with_iron_oxide_deposits_in_a_pattern():
     obj = np.flatnonzero(s.part == PartKind.OBJECT)
     f = s.fraction[obj].astype(float)
     assert 0.05 < np.mean(f > 0.5) < 0.6  # deposits cover part of the rock
-    # spatially coherent: neighbours within 3 mm agree far more often than random pairs
+    # spatially coherent: neighbours within 3 mm agree far more often than random pairs (not always: the
+    # millimetre grains and veinlets below the footprint, sim.texture, change the material between neighbours)
     from scipy.spatial import cKDTree
 
     tree = cKDTree(s.points[obj])
     _, nn = tree.query(s.points[obj[:5000]], k=2)
     near = np.mean(np.abs(f[:5000] - f[nn[:, 1]]) < 0.2)
     rand = np.mean(np.abs(f[:5000] - np.random.default_rng(0).permutation(f)[:5000]) < 0.2)
-    assert near > 0.95 and near > rand + 0.15
+    assert near > 0.85 and near > rand + 0.15
 
 
 def test_unknown_scene_is_a_config_error():

@@ -1,4 +1,7 @@
-"""`prospect check FILE.mcap`: log invariants a scan must satisfy; each violation named."""
+"""`prospect check FILE.mcap`: log invariants a scan must satisfy; each violation named.
+
+Among them: no contact (prospect/safety/contact: the sim found a motion touching the scene's true
+surface; rule "contact", which looks at every arm and servo command: the motions checked)."""
 
 from __future__ import annotations
 
@@ -56,6 +59,7 @@ def _nan_fields(msg: Message, path: str = "") -> list[str]:
 def check(path: str | Path) -> Report:
     """All violations in file order, how many messages each rule looked at, the least clearance."""
     from prospect_flow.kinematics.stewart import inverse_kinematics
+    from prospect_flow.nodes.sequencer import describe_contact
     from prospect_flow.rig.document import document_from_recording
 
     violations: list[Violation] = []
@@ -88,7 +92,11 @@ def check(path: str | Path) -> Report:
             for name in _nan_fields(msg):
                 flag("finite", env.topic, env.stamp_ns, f"{name} holds NaN or inf")
             topic = env.topic
-            if topic == topics.LAMP_STATE.key:
+            if topic in (topics.ARM_COMMAND.key, topics.SERVO_COMMAND.key):
+                looked["contact"] += 1
+            if topic == topics.CONTACT.key:
+                flag("contact", topic, env.stamp_ns, describe_contact(msg))
+            elif topic == topics.LAMP_STATE.key:
                 lamps_on = msg.on
             elif topic == topics.TOF_RANGES.key:
                 looked["tof_lamps_off"] += 1
@@ -172,7 +180,7 @@ def _clearance(occupancy_msg, geometry, poses, paths, violations) -> tuple[int, 
     and every commanded arm path (sampled every 5 mm, the platform as last measured) stays out of the
     planner's logged occupancy. Its cells stand up to one cell proud of the surface the camera saw, so
     only a negative distance (inside a cell) is a violation; the minimum (mm) is what `check` reports."""
-    from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
+    from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance, clearances
     from prospect_flow.kinematics.rotations import Pose
     from prospect_flow.planning.motions import check_segment
 
@@ -188,13 +196,13 @@ def _clearance(occupancy_msg, geometry, poses, paths, violations) -> tuple[int, 
         held = Pose(*platform)
 
         def at(t, r, held=held):
-            return clearance(occ, bodies, Pose(t, r), held).distance_m
+            return np.array([c.distance_m for c in clearances(occ, bodies, t, r, held)])
 
         for k in range(len(path) - 1):
             d, f, n = check_segment(path[k], path[k + 1], at, step_m=0.005, step_rad=0.05)
             least, checked = min(least, d), checked + n
             if d < 0:
                 violations.append(Violation("clearance", topics.ARM_COMMAND.key, i, stamp,
-                                            f"the arm path's segment {k} comes {d * 1e3:.1f} mm into the occupancy "
+                                            f"the arm path's segment {k} comes {-d * 1e3:.1f} mm into the occupancy "
                                             f"({f:.0%} along)"))
     return checked, least

@@ -22,9 +22,15 @@ from numpy.typing import ArrayLike
 from prospect_flow.errors import ConfigError, KinematicsError, UnreachablePoseError
 from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix
 
-__all__ = ["ArmIKResult", "ArmModel", "Feasibility", "convex_hull", "ur3_urdf_path"]
+__all__ = ["UR3_HOME_RAD", "ArmIKResult", "ArmLink", "ArmLinks", "ArmModel", "Feasibility", "convex_hull",
+           "ur3_urdf_path"]
+
+# the UR3's usual start: shoulder and elbow at right angles, the flange pointing down (the sim's home)
+UR3_HOME_RAD = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 
 _UR3_URDF = Path("ur_description") / "urdf" / "ur3_robot.urdf"
+_TWO_PI = 2.0 * math.pi
+_RZ_PI = np.diag([-1.0, -1.0, 1.0])  # the URDF's base_link -> the UR controller's base frame
 
 
 def ur3_urdf_path() -> Path:
@@ -61,6 +67,51 @@ def convex_hull(points: ArrayLike) -> coal.ConvexBase:
         raise KinematicsError(f"convex hull failed (points coplanar or degenerate?): {e}") from e
 
 
+def _link_hulls(geom: pin.GeometryModel) -> list[tuple[str, coal.ShapeBase | None, int]]:
+    """(link name, convex hull of its mesh or None for a primitive, parent joint) per geometry object."""
+    hulls = []
+    for obj in geom.geometryObjects:
+        name = obj.name.removesuffix("_0")
+        shape = None
+        if isinstance(obj.geometry, coal.BVHModelBase):
+            shape = convex_hull(np.asarray(obj.geometry.vertices(), dtype=float))
+        hulls.append((name, shape, int(obj.parentJoint)))
+    return hulls
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ArmLink:
+    """One arm link's collision body placed at a joint vector: ``name`` ("arm forearm_link"), ``shape``
+    (the convex hull of its collision mesh: a superset of the mesh, so distances err on the safe
+    side), ``rotation`` (3, 3) and ``centre`` (3,) of the shape's frame in the arm base frame, and
+    whether the table counts as an obstacle for it (not for the links mounted on it: base, shoulder)."""
+
+    name: str
+    shape: coal.ShapeBase
+    rotation: np.ndarray
+    centre: np.ndarray
+    meets_table: bool
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ArmLinks:
+    """The links of :class:`ArmLink` at n joint vectors at once: ``names``, ``shapes``, ``meets_table``
+    (L,) and ``rotations`` (n, L, 3, 3), ``centres`` (n, L, 3) (ArmModel.links_many)."""
+
+    names: tuple[str, ...]
+    shapes: tuple[coal.ShapeBase, ...]
+    meets_table: tuple[bool, ...]
+    rotations: np.ndarray
+    centres: np.ndarray
+
+    @classmethod
+    def of(cls, links: list[ArmLink]) -> ArmLinks:
+        """One pose's links (ArmModel.links) as a batch of one."""
+        return cls(tuple(k.name for k in links), tuple(k.shape for k in links), tuple(k.meets_table for k in links),
+                   np.array([[k.rotation for k in links]]).reshape(1, -1, 3, 3),
+                   np.array([[k.centre for k in links]]).reshape(1, -1, 3))
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class Feasibility:
     """Whether an arm tool pose is usable: ``q`` (6,) rad when feasible, else the reason."""
@@ -91,7 +142,8 @@ class ArmIKResult:
 class ArmModel:
     """A pinocchio arm model with a tool frame (the Stewart base) rigidly attached to its flange."""
 
-    __slots__ = ("_data", "_geom", "_geom_data", "_model", "lower", "tool_frame", "upper")
+    __slots__ = ("_analytic", "_data", "_flange_offset", "_geom", "_geom_data", "_hulls", "_model", "lower",
+                 "tool_frame", "upper")
 
     def __init__(
         self,
@@ -100,7 +152,11 @@ class ArmModel:
         flange_frame: str = "tool0",
         tool_offset: Pose | None = None,
         collision_model: pin.GeometryModel | None = None,
+        analytic: object | None = None,
     ):
+        """`analytic`: a closed-form solver of the arm's flange pose (ur_analytic_ik's ``ur3`` module:
+        ``inverse_kinematics(T (4, 4)) -> [q (6,)]``, in the UR controller's base frame, π about z from
+        the URDF's base_link); None: damped least squares only."""
         if not model.existFrame(flange_frame):
             raise ConfigError(f"arm.flange_frame: no frame {flange_frame!r} in the model")
         offset = tool_offset or Pose(np.zeros(3), np.eye(3))
@@ -115,8 +171,11 @@ class ArmModel:
         self._data = model.createData()
         self.lower = np.array(model.lowerPositionLimit, dtype=float)
         self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self._flange_offset = pin.SE3(offset.rotation, offset.translation).inverse()  # tool -> flange
+        self._analytic = analytic
         self._geom = collision_model
         self._geom_data = None if collision_model is None else collision_model.createData()
+        self._hulls = None if collision_model is None else _link_hulls(collision_model)
 
     @classmethod
     def ur3(
@@ -140,7 +199,9 @@ class ArmModel:
                 geom = pin.buildGeomFromUrdf(model, str(path), pin.COLLISION, package_dirs=[str(share)])
         except (ValueError, RuntimeError) as e:
             raise ConfigError(f"arm.urdf: cannot load {path}: {e}") from e
-        return cls(model, tool_offset=tool_offset, collision_model=geom)
+        import ur_analytic_ik
+
+        return cls(model, tool_offset=tool_offset, collision_model=geom, analytic=ur_analytic_ik.ur3)
 
     @property
     def nq(self) -> int:
@@ -189,19 +250,25 @@ class ArmModel:
     ) -> ArmIKResult:
         """Joints (6,) rad putting the tool frame at translation (3,) m, rotation (3, 3), by damped LSQ.
 
-        Starts from ``q0`` (default the model's neutral configuration), then from ``restarts``
-        seeded random configurations; joints are clamped to their limits at every step. Success
-        means within ``position_tol`` m and ``rotation_tol`` rad (geodesic).
+        With a closed-form solver (the UR3's): its solutions within the joint limits, the one
+        closest to ``q0`` (default the model's neutral configuration) first, each checked by this
+        model's forward kinematics (refined by least squares from there if it is off by more than
+        the tolerances); none: unreachable (the closed form finds every solution). Without one:
+        from ``q0``, then from ``restarts`` seeded random configurations, joints clamped to their
+        limits at every step. Success means within ``position_tol`` m and ``rotation_tol`` rad
+        (geodesic).
         """
         t_des = np.asarray(translation, dtype=float)
         r_des = as_rotation_matrix(rotation, name="arm target rotation")
         if t_des.shape != (3,) or r_des.shape != (3, 3) or not np.all(np.isfinite(t_des)):
             raise KinematicsError("arm IK takes one finite target: translation (3,), rotation (3, 3)")
         target = pin.SE3(r_des, t_des)
-        rng = np.random.default_rng(seed)
         start = pin.neutral(self._model) if q0 is None else np.asarray(q0, dtype=float)
         if start.shape != (self.nq,):
             raise KinematicsError(f"q0 must have shape ({self.nq},), got {start.shape}")
+        if self._analytic is not None:
+            return self._closed_form(target, start, position_tol, rotation_tol, damping, max_iter)
+        rng = np.random.default_rng(seed)
         # Random restarts within ±π: the UR joints' ±2π range only adds equivalent configurations.
         lo, hi = np.maximum(self.lower, -math.pi), np.minimum(self.upper, math.pi)
         best = None
@@ -224,6 +291,38 @@ class ArmModel:
             f"no joint solution within limits after {restarts + 1} starts "
             f"(best {pos_err * 1e3:.2f} mm, {rot_err:.4f} rad)",
         )
+
+    def _closed_form(self, target: pin.SE3, start: np.ndarray, pos_tol: float, rot_tol: float, damping: float,
+                     max_iter: int) -> ArmIKResult:
+        flange = target * self._flange_offset
+        ur_base = np.eye(4)
+        ur_base[:3, :3] = _RZ_PI @ flange.rotation
+        ur_base[:3, 3] = _RZ_PI @ flange.translation
+        solutions = self._analytic.inverse_kinematics(ur_base)
+        candidates: list[np.ndarray] = []
+        if solutions:
+            # joints are periodic: each solution (in ±π) at its 2π-equivalent nearest the start, within limits
+            qs = np.array(solutions, dtype=float)
+            qs = qs[np.isfinite(qs).all(axis=1)]
+            qs = qs + _TWO_PI * np.round((start - qs) / _TWO_PI)
+            qs = np.where(qs > self.upper, qs - _TWO_PI, np.where(qs < self.lower, qs + _TWO_PI, qs))
+            qs = qs[((qs >= self.lower) & (qs <= self.upper)).all(axis=1)]
+            candidates = list(qs[np.argsort(((qs - start) ** 2).sum(axis=1), kind="stable")])
+        total, best = 0, None
+        for q in candidates:
+            q, pos_err, rot_err, iters = self._solve(q, target, pos_tol, rot_tol, damping, max_iter)
+            total += iters
+            if pos_err < pos_tol and rot_err < rot_tol:
+                return ArmIKResult(q, True, pos_err, rot_err, total)
+            if best is None or pos_err < best[1]:
+                best = (q, pos_err, rot_err)
+        if best is None:
+            return ArmIKResult(start.copy(), False, math.inf, math.inf, total,
+                               f"no closed-form solution within the joint limits ({len(solutions)} outside them)"
+                               if solutions else "out of the arm's reach (no closed-form solution)")
+        q, pos_err, rot_err = best
+        return ArmIKResult(q, False, pos_err, rot_err, total, f"closed-form solutions off by {pos_err * 1e3:.2f} mm, "
+                           f"{rot_err:.4f} rad")
 
     def _solve(
         self, q: np.ndarray, target: pin.SE3, pos_tol: float, rot_tol: float, damping: float, max_iter: int
@@ -257,6 +356,75 @@ class ArmModel:
         r = np.broadcast_to(r, lead + (3, 3)).reshape(-1, 3, 3)
         ok = np.array([self.inverse(ti, ri, **ik_options).success for ti, ri in zip(t, r, strict=True)])
         return ok.reshape(lead)
+
+    def solve_along(
+        self, translations: ArrayLike, rotations: ArrayLike, q0: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Joints (n, 6) rad of tool poses (translations (n, 3) m, rotations (n, 3, 3)) taken in order, as
+        a Cartesian move takes them: each the closed-form solution nearest the one before (`q0` before
+        the first), and whether one exists (n,) (where none does the previous joints stand in). Needs
+        the closed-form solver (ArmModel.ur3)."""
+        if self._analytic is None:
+            raise ConfigError("arm: solve_along needs a closed-form solver (ArmModel.ur3)")
+        t = np.asarray(translations, dtype=float).reshape(-1, 3)
+        r = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+        off_r, off_t = self._flange_offset.rotation, self._flange_offset.translation
+        ur = np.zeros((len(t), 4, 4))
+        ur[:, :3, :3] = _RZ_PI @ r @ off_r  # tool -> flange, in the UR base frame
+        ur[:, :3, 3] = (t + r @ off_t) @ _RZ_PI.T
+        ur[:, 3, 3] = 1.0
+        qs, ok = np.empty((len(t), self.nq)), np.zeros(len(t), dtype=bool)
+        q = np.asarray(q0, dtype=float)
+        for i in range(len(t)):
+            found = self._analytic.inverse_kinematics(ur[i])
+            if found:
+                cand = np.array(found, dtype=float)
+                cand = cand + _TWO_PI * np.round((q - cand) / _TWO_PI)
+                inside = ((cand >= self.lower) & (cand <= self.upper)).all(axis=1) & np.isfinite(cand).all(axis=1)
+                if inside.any():
+                    cand = cand[inside]
+                    q, ok[i] = cand[int(np.argmin(((cand - q) ** 2).sum(axis=1)))], True
+            qs[i] = q
+        return qs, ok
+
+    def links(self, q: ArrayLike) -> list[ArmLink]:
+        """The links' collision bodies (convex hulls of their meshes) at joints q (6,) rad, base first.
+
+        The flange's placeholder box (``ee_link``, 1 cm) is left out: the end effector's own bodies
+        (kinematics.collision) stand there."""
+        if self._hulls is None:
+            raise ConfigError("arm.collision: model loaded without collision meshes; use ArmModel.ur3(collision=True)")
+        qv = np.asarray(q, dtype=float)
+        if qv.shape != (self.nq,) or not np.all(np.isfinite(qv)):
+            raise KinematicsError(f"joint vector must be {self.nq} finite numbers (rad), got {qv.tolist()}")
+        pin.updateGeometryPlacements(self._model, self._data, self._geom, self._geom_data, qv)
+        out = []
+        for (name, shape, joint), placement in zip(self._hulls, self._geom_data.oMg, strict=True):
+            if shape is not None:
+                # joints 0 and 1: the base and the shoulder, on the table; any other link meets it
+                # copies: pinocchio's placements are views into its data, overwritten at the next q
+                out.append(ArmLink(f"arm {name}", shape, np.array(placement.rotation), np.array(placement.translation),
+                                   joint > 1))
+        return out
+
+    def links_many(self, qs: ArrayLike) -> ArmLinks:
+        """:meth:`links` at joint vectors qs (n, 6) rad, as arrays."""
+        if self._hulls is None:
+            raise ConfigError("arm.collision: model loaded without collision meshes; use ArmModel.ur3(collision=True)")
+        q = np.asarray(qs, dtype=float).reshape(-1, self.nq)
+        if not np.all(np.isfinite(q)):
+            raise KinematicsError("joint vectors must be finite (rad)")
+        kept = [k for k, (_, shape, _) in enumerate(self._hulls) if shape is not None]
+        rot, centre = np.empty((len(q), len(kept), 3, 3)), np.empty((len(q), len(kept), 3))
+        placements = self._geom_data.oMg
+        for i, qi in enumerate(q):
+            pin.updateGeometryPlacements(self._model, self._data, self._geom, self._geom_data, qi)
+            for j, k in enumerate(kept):
+                m = placements[k]
+                rot[i, j], centre[i, j] = m.rotation, m.translation
+        names = tuple(f"arm {self._hulls[k][0]}" for k in kept)
+        return ArmLinks(names, tuple(self._hulls[k][1] for k in kept), tuple(self._hulls[k][2] > 1 for k in kept),
+                        rot, centre)
 
     def collisions(self, q: ArrayLike, hull: coal.ConvexBase, *, margin: float = 0.0) -> list[str]:
         """Names of the arm links (collision objects) within ``margin`` m of ``hull`` at joints q (6,)."""

@@ -15,7 +15,9 @@ in m, angles in rad.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import coal
 import numpy as np
@@ -28,7 +30,10 @@ from prospect_flow.kinematics.stewart.servos import N_LEGS
 from prospect_flow.kinematics.tof import ToFLayout
 from prospect_flow.messages import from_ndarray, pb, to_ndarray
 
-__all__ = ["Clearance", "EndEffectorBodies", "ObjectOccupancy", "clearance"]
+if TYPE_CHECKING:
+    from prospect_flow.kinematics.arm import ArmLink, ArmLinks
+
+__all__ = ["Clearance", "EndEffectorBodies", "ObjectOccupancy", "clearance", "clearances"]
 
 _FAR = 1e3  # m: the "no bound yet" of a distance query (coal's own default is DBL_MAX)
 _Z = np.array([0.0, 0.0, 1.0])
@@ -38,8 +43,8 @@ _REQUEST = coal.DistanceRequest()  # read only: every query shares it
 
 @dataclass(frozen=True, slots=True)
 class Clearance:
-    """Smallest distance (m) between an end-effector body and an obstacle: ``body`` ("probe",
-    "platform", "base", "horn 3", "rod 3") and ``obstacle`` ("object" or "table").
+    """Smallest distance (m) between a body and an obstacle: ``body`` ("probe", "platform", "base",
+    "horn 3", "rod 3", or an arm link: "arm wrist_2_link") and ``obstacle`` ("object" or "table").
 
     Zero or negative when they touch or overlap: then minus the depth into the deepest single cell
     (coal measures each cell apart), so at most about a cell even for a deeper overlap; +inf with
@@ -130,6 +135,13 @@ class EndEffectorBodies:
         return cls(geometry, np.zeros(3), lay.fiber_tip, probe_radius_m, plat + platform_margin_m,
                    platform_thickness_m, base + base_margin_m, base_thickness_m, rod_radius_m, horn_radius_m)
 
+    @property
+    def turn_onto_themselves(self) -> frozenset[str]:
+        """The bodies a roll about the probe axis leaves where they are: the probe and the platform
+        disk when the probe lies on the platform's axis (the PROSPECT layout), else none."""
+        on_axis = bool(np.all(np.abs(self.probe_start[:2]) < 1e-9) and np.all(np.abs(self.probe_end[:2]) < 1e-9))
+        return frozenset({"probe", "platform"}) if on_axis else frozenset()
+
     def shape(self, body: str) -> coal.ShapeBase:
         """The coal shape of a body ("probe", "platform", "base", "horn 2", "rod 5"), in its own frame
         (coal's: centred, a capsule's or cylinder's axis along z)."""
@@ -141,24 +153,42 @@ class EndEffectorBodies:
         """(body, rotation (3, 3), centre (3,)) of every body in the arm base frame: the probe, the
         platform, the base, then with `servo_angles` (6,) rad (those of `platform_pose`, from the IK)
         the horns and rods."""
-        tr, tt = tool_pose.rotation, tool_pose.translation
-        pr, pt = tr @ platform_pose.rotation, tt + tr @ platform_pose.translation
+        angles = None if servo_angles is None else np.asarray(servo_angles, dtype=float)[None]
+        names, rot, centre = self.placed_many(tool_pose.translation[None], tool_pose.rotation[None],
+                                              platform_pose.translation, platform_pose.rotation, angles)
+        return list(zip(names, rot[0], centre[0], strict=True))
+
+    def placed_many(
+        self, tool_translations: np.ndarray, tool_rotations: np.ndarray, platform_translation: np.ndarray,
+        platform_rotation: np.ndarray, servo_angles: np.ndarray | None = None,
+    ) -> tuple[list[str], np.ndarray, np.ndarray]:
+        """The bodies at n tool poses (translations (n, 3), rotations (n, 3, 3)) with the platform at one
+        pose in the tool frame (translation (3,), rotation (3, 3)) or one per tool pose ((n, 3), (n, 3, 3)),
+        and with `servo_angles` (n, 6) rad the horns and rods: (names (m,), rotations (n, m, 3, 3),
+        centres (n, m, 3))."""
+        tt, tr = np.asarray(tool_translations, dtype=float), np.asarray(tool_rotations, dtype=float)
+        n = tt.shape[0]
+        pr = tr @ platform_rotation
+        pt = tt + np.einsum("nij,n...j->ni", tr, np.broadcast_to(platform_translation, (n, 3)))
         probe_centre = pt + pr @ ((self.probe_start + self.probe_end) / 2.0)
-        bodies = [("probe", pr @ self._probe_frame, probe_centre), ("platform", pr, pt), ("base", tr, tt)]
-        if servo_angles is None:
-            return bodies
-        angles = np.asarray(servo_angles, dtype=float)
-        if angles.shape != (N_LEGS,) or not np.all(np.isfinite(angles)):
-            raise KinematicsError(f"servo angles must be {N_LEGS} finite numbers (rad), got {angles.tolist()}")
-        g = self.geometry
-        anchors = tt + g.base_anchors @ tr.T
-        tips = tt + g.horn_tips(angles) @ tr.T
-        joints = pt + g.platform_anchors @ pr.T
-        start, end = np.concatenate([anchors, tips]), np.concatenate([tips, joints])
-        rot, centre = _z_frames(end - start), (start + end) / 2.0
-        names = [f"horn {i + 1}" for i in range(N_LEGS)] + [f"rod {i + 1}" for i in range(N_LEGS)]
-        bodies.extend(zip(names, rot, centre, strict=True))
-        return bodies
+        names = ["probe", "platform", "base"]
+        rot = [pr @ self._probe_frame, pr, tr]
+        centre = [probe_centre, pt, tt]
+        if servo_angles is not None:
+            angles = np.asarray(servo_angles, dtype=float)
+            if angles.shape != (n, N_LEGS) or not np.all(np.isfinite(angles)):
+                raise KinematicsError(f"servo angles must be {N_LEGS} finite numbers (rad), got {angles.tolist()}")
+            g = self.geometry
+            anchors = tt[:, None] + np.einsum("nij,kj->nki", tr, g.base_anchors)
+            tips = tt[:, None] + np.einsum("nij,nkj->nki", tr, np.stack([g.horn_tips(a) for a in angles]))
+            joints = pt[:, None] + np.einsum("nij,kj->nki", pr, g.platform_anchors)
+            start, end = np.concatenate([anchors, tips], axis=1), np.concatenate([tips, joints], axis=1)
+            legs = _z_frames((end - start).reshape(-1, 3)).reshape(n, 2 * N_LEGS, 3, 3)
+            names += [f"horn {i + 1}" for i in range(N_LEGS)] + [f"rod {i + 1}" for i in range(N_LEGS)]
+            rot = np.concatenate([np.stack(rot, axis=1), legs], axis=1)
+            centre = np.concatenate([np.stack(centre, axis=1), (start + end) / 2.0], axis=1)
+            return names, rot, centre
+        return names, np.stack(rot, axis=1), np.stack(centre, axis=1)
 
 
 def _z_frames(directions: np.ndarray) -> np.ndarray:
@@ -192,10 +222,37 @@ class ObjectOccupancy:
     cells: int = 0  # occupied cells in the tree
     centres: np.ndarray | None = field(default=None, repr=False)  # (cells, 3) their centres, sorted
     _table: coal.Halfspace | None = field(init=False, repr=False)
+    _index: object = field(init=False, repr=False)  # a KD-tree of the centres: the broad phase
+    _box: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)  # the cells' bounding box
 
     def __post_init__(self) -> None:
+        from scipy.spatial import cKDTree
+
         table = None if self.table_z_m is None else coal.Halfspace(_Z, float(self.table_z_m))
         object.__setattr__(self, "_table", table)
+        object.__setattr__(self, "_index", None if self.centres is None else cKDTree(self.centres))
+        if self.centres is not None:
+            object.__setattr__(self, "_box", (self.centres.min(axis=0), self.centres.max(axis=0)))
+
+    def lower_bounds(self, centres: np.ndarray, radii: np.ndarray, *, beyond_m: float = math.inf) -> np.ndarray:
+        """A lower bound (m, less the margin) on the distance to the cells of bodies within `radii`
+        (n,) of `centres` (n, 3): the nearest cell centre's distance less the radius and half a
+        cell's diagonal; +inf for a body farther than `beyond_m` (which the search then need not
+        look for); -inf without the centres to bound it."""
+        if self._index is None:
+            return np.full(len(centres), -np.inf)
+        slack = 0.5 * math.sqrt(3.0) * self.resolution_m + self.margin_m
+        # first the cells' bounding box (free), then the nearest cell of the bodies it cannot rule out
+        lo, hi = self._box
+        box = np.linalg.norm(np.maximum(np.maximum(lo - centres, centres - hi), 0.0), axis=1) - radii - slack
+        out = np.full(len(centres), np.inf)
+        near = box < beyond_m
+        if near.any():
+            reach = beyond_m + float(radii[near].max()) + slack
+            bound = reach if math.isfinite(reach) else np.inf
+            nearest, _ = self._index.query(centres[near], distance_upper_bound=bound)
+            out[near] = nearest - radii[near] - slack  # a centre found nowhere within reach: inf
+        return out
 
     @classmethod
     def from_cloud(
@@ -277,11 +334,61 @@ class ObjectOccupancy:
         return coal.distance(self.tree, inv, shape, _IDENTITY, _REQUEST, result) - self.margin_m
 
     def table_distance(self, shape: coal.ShapeBase, rotation: np.ndarray, centre: np.ndarray) -> float:
-        """Distance (m) from `shape` to the table half-space less the margin; +inf without a table."""
+        """Distance (m) from `shape` to the table half-space less the margin (negative: the depth of
+        its lowest point below it); +inf without a table. Closed form for the capsules, cylinders and
+        convex hulls of the bodies (coal's own distance otherwise)."""
         if self._table is None:
             return math.inf
-        placed = coal.Transform3s(rotation, centre)
-        return coal.distance(self._table, _IDENTITY, shape, placed, _REQUEST, coal.DistanceResult()) - self.margin_m
+        low = _lowest_z(shape, rotation, centre)
+        if low is None:
+            placed = coal.Transform3s(rotation, centre)
+            return coal.distance(self._table, _IDENTITY, shape, placed, _REQUEST, coal.DistanceResult()) - self.margin_m
+        return low - float(self.table_z_m) - self.margin_m
+
+
+_SHAPES: dict[int, tuple] = {}  # id -> (shape, bound radius, hull points, bound centre)
+
+
+def _summary(shape: coal.ShapeBase) -> tuple[coal.ShapeBase, float, np.ndarray | None, np.ndarray]:
+    """(shape, radius of a sphere holding it, its points if a convex hull, that sphere's centre in the
+    shape's frame: its origin, or a hull's box centre)."""
+    known = _SHAPES.get(id(shape))
+    if known is not None and known[0] is shape:
+        return known
+    points, middle = None, np.zeros(3)
+    if isinstance(shape, coal.Capsule):
+        bound = shape.radius + shape.halfLength
+    elif isinstance(shape, coal.Cylinder):
+        bound = math.hypot(shape.radius, shape.halfLength)
+    elif isinstance(shape, coal.ConvexBase):
+        points = np.array(shape.points(), dtype=float)
+        middle = (points.min(axis=0) + points.max(axis=0)) / 2.0  # a link's frame sits at one end of it
+        bound = float(np.linalg.norm(points - middle, axis=1).max())
+    else:
+        bound = math.inf  # unknown extent: always queried
+    known = (shape, float(bound), points, middle)
+    _SHAPES[id(shape)] = known  # the shape is held, so its id is never reused
+    return known
+
+
+def _lowest_z(shape: coal.ShapeBase, rotation: np.ndarray, centre: np.ndarray) -> float | None:
+    """The lowest z (m) of `shape` placed at (`rotation`, `centre`): capsule, cylinder (axis z in its
+    frame) or convex hull; None for another shape."""
+    low = _lowest_z_many(shape, rotation[None], centre[None])
+    return None if low is None else float(low[0])
+
+
+def _lowest_z_many(shape: coal.ShapeBase, rotations: np.ndarray, centres: np.ndarray) -> np.ndarray | None:
+    """:func:`_lowest_z` of one shape at n poses (rotations (n, 3, 3), centres (n, 3)): (n,), or None."""
+    axis_z = np.abs(rotations[:, 2, 2])
+    if isinstance(shape, coal.Capsule):
+        return centres[:, 2] - axis_z * shape.halfLength - shape.radius
+    if isinstance(shape, coal.Cylinder):
+        return centres[:, 2] - axis_z * shape.halfLength - shape.radius * np.sqrt(np.maximum(0.0, 1.0 - axis_z ** 2))
+    points = _summary(shape)[2]
+    if points is None:
+        return None
+    return centres[:, 2] + (rotations[:, 2, :] @ points.T).min(axis=1)
 
 
 def _cell_centres(points: np.ndarray, resolution: float) -> np.ndarray:
@@ -298,24 +405,92 @@ def clearance(
     servo_angles: ArrayLike | None = None,
     *,
     horizon_m: float = math.inf,
+    arm_links: Sequence[ArmLink] = (),
 ) -> Clearance:
-    """Smallest distance between the end effector and the object or table, and the body closest.
+    """Smallest distance between the end effector (and the arm) and the object or table, and the body closest.
 
     `tool_pose`: the tool (Stewart base) frame in the arm base frame; `platform_pose`: the platform in
     the Stewart base frame; `servo_angles` (6,) rad: add the horns and rods (None: probe, platform
-    and base only). Zero or negative when a body touches or enters the object or the table.
-    `horizon_m`: measure only below it (~5 times faster at 5 mm): an end effector at least that far
-    from everything gives ``Clearance(horizon_m, "", "")``.
+    and base only); `arm_links`: the arm's links at its joints there (ArmModel.links), the table
+    left out for those mounted on it. Zero or negative when a body touches or enters the object or
+    the table. `horizon_m`: measure only below it (~5 times faster at 5 mm): everything at least
+    that far from everything gives ``Clearance(horizon_m, "", "")``.
     """
-    best = Clearance(horizon_m, "", "")
-    placed = [(name, bodies.shape(name), rot, centre)
-              for name, rot, centre in bodies.placed(tool_pose, platform_pose, servo_angles)]
-    for name, shape, rot, centre in placed:  # the table first: exact and cheap, it bounds the rest
-        d = occupancy.table_distance(shape, rot, centre)
-        if d < best.distance_m:
-            best = Clearance(d, name, "table")
-    for name, shape, rot, centre in placed:
-        d = occupancy.distance(shape, rot, centre, below_m=best.distance_m)
-        if d < best.distance_m:
-            best = Clearance(d, name, "object")
-    return best
+    from prospect_flow.kinematics.arm import ArmLinks
+
+    angles = None if servo_angles is None else np.asarray(servo_angles, dtype=float)[None]
+    return clearances(occupancy, bodies, tool_pose.translation[None], tool_pose.rotation[None], platform_pose,
+                      angles, horizon_m=horizon_m, arm_links=ArmLinks.of(list(arm_links)) if arm_links else None)[0]
+
+
+def clearances(
+    occupancy: ObjectOccupancy,
+    bodies: EndEffectorBodies,
+    tool_translations: np.ndarray,
+    tool_rotations: np.ndarray,
+    platform_pose: Pose,
+    servo_angles: np.ndarray | None = None,
+    *,
+    horizon_m: float = math.inf,
+    arm_links: ArmLinks | None = None,
+) -> list[Clearance]:
+    """:func:`clearance` at n tool poses (translations (n, 3), rotations (n, 3, 3)) with the platform
+    at one pose, `servo_angles` (n, 6) and `arm_links` (the arm's links at the n poses), at once:
+    the table in closed form for all, then a broad phase over every body of every pose (a KD-tree of
+    the cells bounds each body's distance from below) before the exact queries of the few bodies
+    near the object, the nearest first."""
+    tt = np.asarray(tool_translations, dtype=float).reshape(-1, 3)
+    tr = np.asarray(tool_rotations, dtype=float).reshape(-1, 3, 3)
+    n = tt.shape[0]
+    names, rot, centre = bodies.placed_many(tt, tr, platform_pose.translation, platform_pose.rotation, servo_angles)
+    shapes = [bodies.shape(name) for name in names]
+    table = [True] * len(names)
+    if arm_links is not None:
+        if arm_links.centres.shape[0] != n:
+            raise KinematicsError(f"arm links: one placement per tool pose ({n}), got {arm_links.centres.shape[0]}")
+        names, shapes = names + list(arm_links.names), shapes + list(arm_links.shapes)
+        table = table + list(arm_links.meets_table)
+        rot = np.concatenate([rot, arm_links.rotations], axis=1)
+        centre = np.concatenate([centre, arm_links.centres], axis=1)
+    m = len(names)
+    best_d = np.full(n, float(horizon_m))
+    best_k = np.full(n, -1)
+    obstacle = np.full(n, "", dtype=object)
+    if occupancy.table_z_m is not None:  # the table first: exact and cheap, it bounds the rest
+        low = np.full((n, m), np.inf)
+        # capsules and cylinders at once: z − |axis_z|·h/2 − r·(1 for a capsule, sin(axis tilt) for a cylinder)
+        round_ = [k for k in range(m) if table[k] and isinstance(shapes[k], (coal.Capsule, coal.Cylinder))]
+        if round_:
+            half = np.array([shapes[k].halfLength for k in round_])
+            radius = np.array([shapes[k].radius for k in round_])
+            capsule = np.array([isinstance(shapes[k], coal.Capsule) for k in round_])
+            axis_z = np.abs(rot[:, round_, 2, 2])
+            side = np.where(capsule, 1.0, np.sqrt(np.maximum(0.0, 1.0 - axis_z ** 2)))
+            low[:, round_] = centre[:, round_, 2] - axis_z * half - radius * side
+        for k in range(m):
+            if table[k] and k not in round_:
+                got = _lowest_z_many(shapes[k], rot[:, k], centre[:, k])
+                low[:, k] = got if got is not None else [  # a shape without a closed form: coal's
+                    occupancy.table_distance(shapes[k], rot[i, k], centre[i, k]) + occupancy.table_z_m
+                    + occupancy.margin_m for i in range(n)]
+        d = low - (occupancy.table_z_m + occupancy.margin_m)
+        k_low = np.argmin(d, axis=1)  # the first of the lowest
+        d_low = d[np.arange(n), k_low]
+        closer = d_low < best_d
+        best_d, best_k = np.where(closer, d_low, best_d), np.where(closer, k_low, best_k)
+        obstacle[closer] = "table"
+    summaries = [_summary(shape) for shape in shapes]
+    radii = np.array([sm[1] for sm in summaries])
+    middles = np.array([sm[3] for sm in summaries])  # (m, 3) each bounding sphere's centre, body frame
+    spheres = centre + np.einsum("nmij,mj->nmi", rot, middles)
+    lower = occupancy.lower_bounds(spheres.reshape(-1, 3), np.tile(radii, n),
+                                   beyond_m=float(best_d.max())).reshape(n, m)
+    for i in np.flatnonzero((lower < best_d[:, None]).any(axis=1)):
+        for k in np.argsort(lower[i], kind="stable"):
+            if lower[i, k] >= best_d[i]:
+                break
+            d = occupancy.distance(shapes[k], rot[i, k], centre[i, k], below_m=best_d[i])
+            if d < best_d[i]:
+                best_d[i], best_k[i], obstacle[i] = d, k, "object"
+    return [Clearance(float(d), names[k] if k >= 0 else "", str(o)) for d, k, o in zip(best_d, best_k, obstacle,
+                                                                                        strict=True)]

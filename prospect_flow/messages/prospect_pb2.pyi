@@ -30,12 +30,19 @@ class SpectrumKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SPECTRUM_DARK: _ClassVar[SpectrumKind]
     SPECTRUM_WHITE: _ClassVar[SpectrumKind]
 
+class Motion(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    MOTION_UNSPECIFIED: _ClassVar[Motion]
+    MOTION_ARM: _ClassVar[Motion]
+    MOTION_PLATFORM: _ClassVar[Motion]
+
 class DropReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     DROP_NONE: _ClassVar[DropReason]
     DROP_STEWART_UNREACHABLE: _ClassVar[DropReason]
     DROP_COLLISION: _ClassVar[DropReason]
     DROP_PATH_BLOCKED: _ClassVar[DropReason]
+    DROP_ARM_UNREACHABLE: _ClassVar[DropReason]
 
 class ScanState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -68,6 +75,7 @@ class SkipReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SKIP_DEVICE_LOST: _ClassVar[SkipReason]
     SKIP_OPERATOR_ABORT: _ClassVar[SkipReason]
     SKIP_PLAN_FAILED: _ClassVar[SkipReason]
+    SKIP_CONTACT: _ClassVar[SkipReason]
 
 class Correction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -103,10 +111,14 @@ TOF_NO_SENSOR: ToFStatus
 SPECTRUM_SAMPLE: SpectrumKind
 SPECTRUM_DARK: SpectrumKind
 SPECTRUM_WHITE: SpectrumKind
+MOTION_UNSPECIFIED: Motion
+MOTION_ARM: Motion
+MOTION_PLATFORM: Motion
 DROP_NONE: DropReason
 DROP_STEWART_UNREACHABLE: DropReason
 DROP_COLLISION: DropReason
 DROP_PATH_BLOCKED: DropReason
+DROP_ARM_UNREACHABLE: DropReason
 SCAN_UNKNOWN: ScanState
 SCAN_STARTED: ScanState
 SCAN_REFERENCES: ScanState
@@ -130,6 +142,7 @@ SKIP_NO_ANSWER: SkipReason
 SKIP_DEVICE_LOST: SkipReason
 SKIP_OPERATOR_ABORT: SkipReason
 SKIP_PLAN_FAILED: SkipReason
+SKIP_CONTACT: SkipReason
 CORRECTION_NONE: Correction
 CORRECTION_APPLIED: Correction
 CORRECTION_NO_SURFACE: Correction
@@ -357,6 +370,24 @@ class EStop(_message.Message):
     engaged: bool
     reason: str
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., engaged: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+
+class Contact(_message.Message):
+    __slots__ = ("header", "body", "obstacle", "depth_m", "tool_pose", "platform_pose", "during")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    BODY_FIELD_NUMBER: _ClassVar[int]
+    OBSTACLE_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_M_FIELD_NUMBER: _ClassVar[int]
+    TOOL_POSE_FIELD_NUMBER: _ClassVar[int]
+    PLATFORM_POSE_FIELD_NUMBER: _ClassVar[int]
+    DURING_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    body: str
+    obstacle: str
+    depth_m: float
+    tool_pose: _Pose_pb2.Pose
+    platform_pose: _Pose_pb2.Pose
+    during: Motion
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., body: _Optional[str] = ..., obstacle: _Optional[str] = ..., depth_m: _Optional[float] = ..., tool_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., platform_pose: _Optional[_Union[_Pose_pb2.Pose, _Mapping]] = ..., during: _Optional[_Union[Motion, str]] = ...) -> None: ...
 
 class ReferenceSpectrum(_message.Message):
     __slots__ = ("header", "kind", "reference_id", "median_counts", "wavelengths_nm", "integration_time_us", "captures")

@@ -5,9 +5,9 @@ base, z toward the object): back off along the current probe axis to `standoff_m
 next viewpoint's stand-off, where the platform takes the next viewpoint's pose, then come in along
 its axis (the sequencer's two arm moves around the platform's). If that transit is not clear, the path rises to
 `safe_z_m` (above the object) for the transit instead. Every segment is checked at a step of at most
-`step_m` of translation and `step_rad` of rotation by `clearance(translation, rotation) -> m` (the end
-effector's and arm's distance to the object and the table); a path is kept only if it stays at least
-`clearance_m` away everywhere, the target included.
+`step_m` of translation and `step_rad` of rotation by `clearance(translations (n, 3), rotations (n, 3, 3))
+-> (n,) m` (the end effector's and arm's distance to the object and the table, a whole segment's poses
+at once); a path is kept only if it stays at least `clearance_m` away everywhere, the target included.
 
     path = safe_path(previous, target, clearance=lambda t, r: ..., config=MotionConfig())
     if path is None: ...  # no clear path: the viewpoint is dropped
@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 __all__ = ["MotionConfig", "PathCheck", "Route", "check_segment", "plan_route", "route", "safe_path"]
 
 Pose = tuple[np.ndarray, np.ndarray]  # translation (3,) m, rotation (3, 3), arm base frame
-Clearance = Callable[[np.ndarray, np.ndarray], float]
+Clearance = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (n, 3) m, (n, 3, 3) -> (n,) m
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,29 +61,25 @@ class PathCheck:
     checked: int  # poses checked
 
 
-def _slerp(r0: np.ndarray, r1: np.ndarray, f: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation, Slerp
-
-    return Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([r0, r1])))(f).as_matrix()
-
-
 def check_segment(
     a: Pose, b: Pose, clearance: Clearance, *, step_m: float, step_rad: float
 ) -> tuple[float, float, int]:
-    """(min clearance m, fraction where, poses checked) along the straight segment a → b (slerped rotation)."""
-    from scipy.spatial.transform import Rotation
+    """(min clearance m, fraction where, poses checked) along the straight segment a → b (the rotation
+    turning about one axis at a constant rate: the geodesic, as a slerp)."""
+    import pinocchio as pin
+
+    from prospect_flow.kinematics.rotations import rotvec_to_matrix
 
     length = float(np.linalg.norm(b[0] - a[0]))
-    turn = float(Rotation.from_matrix(b[1] @ a[1].T).magnitude())
+    turn_vec = pin.log3(a[1].T @ b[1])  # in a's frame: R(f) = R_a exp(f [w]) (pinocchio's log: robust near π)
+    turn = float(np.linalg.norm(turn_vec))
     n = max(1, math.ceil(length / step_m), math.ceil(turn / step_rad))
     f = np.linspace(0.0, 1.0, n + 1)
-    rotations = _slerp(a[1], b[1], f) if turn > 1e-12 else np.repeat(a[1][None], n + 1, axis=0)
-    best, where = math.inf, 0.0
-    for k in range(n + 1):
-        d = clearance(a[0] + f[k] * (b[0] - a[0]), rotations[k])
-        if d < best:
-            best, where = d, float(f[k])
-    return best, where, n + 1
+    rotations = a[1] @ rotvec_to_matrix(f[:, None] * turn_vec) if turn > 1e-12 else np.repeat(a[1][None], n + 1,
+                                                                                                 axis=0)
+    d = np.asarray(clearance(a[0] + f[:, None] * (b[0] - a[0]), rotations), dtype=float)
+    k = int(np.argmin(d))  # the first of the closest
+    return float(d[k]), float(f[k]), n + 1
 
 
 def _check(poses: Sequence[Pose], clearance: Clearance, config: MotionConfig) -> PathCheck:
@@ -155,18 +151,21 @@ class Route:
 
 def route(
     tool_poses: Sequence[Pose],
-    clearance_at: Callable[[int, np.ndarray, np.ndarray], float],
+    clearance_at: Callable[[int, np.ndarray, np.ndarray], np.ndarray],
     *,
     config: MotionConfig,
     top_z_m: float,
     order: Sequence[int] | None = None,
     reachable: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+    settling: Callable[[int, int, Pose], float] | None = None,
 ) -> Route:
     """Connect the viewpoints (their arm tool poses) in `order` (default: as given) with safe paths.
 
-    `clearance_at(k, translation, rotation)`: the clearance (m) with the tool there while the platform
+    `clearance_at(k, translations, rotations)`: the clearances (m) with the tool there while the platform
     holds viewpoint k's pose (the pose it settled at, for the move away from k; -1 before the first,
     the neutral pose); at the stand-off the platform takes the next viewpoint's pose for the approach.
+    `settling(k, i, stand_off)`: the least clearance (m) while the platform moves from viewpoint k's
+    pose to viewpoint i's with the tool at i's stand-off (None: not checked).
     A viewpoint no clear path reaches from the last one kept is blocked and skipped."""
     sequence = list(range(len(tool_poses))) if order is None else [int(i) for i in order]
     kept: list[int] = []
@@ -179,6 +178,8 @@ def route(
         found = safe_path(start, tool_poses[i], clearance=lambda t, r, k=previous: clearance_at(k, t, r),
                           arriving=lambda t, r, k=i: clearance_at(k, t, r), config=config, top_z_m=top_z_m,
                           reachable=reachable)
+        if found is not None and settling is not None and settling(previous, i, found[0][-1]) < config.clearance_m:
+            found = None  # the platform's own move at the stand-off would come too close
         if found is None:
             blocked.append(i)
             continue
@@ -201,14 +202,17 @@ def plan_route(
 ) -> Route:
     """The route of a plan's kept viewpoints: in travel order (`travel`; else the plan's), each with a
     clear path from the one before, the platform holding the pose it settled at (neutral before the
-    first). In arm-assisted mode the via poses are checked against the arm's IK too (tilted tools may
-    be out of its reach)."""
+    first), and the platform's own move at each stand-off clear too. Every checked pose is checked
+    with the arm there: its joints as a Cartesian move takes them (the UR3's closed-form IK, each
+    solution nearest the one before, from the joints at the path's start viewpoint) and its links'
+    collision hulls; a pose the arm cannot reach blocks the path."""
+    from prospect_flow.kinematics.arm import UR3_HOME_RAD
     from prospect_flow.kinematics.chain import tool_rotation
-    from prospect_flow.kinematics.collision import clearance
+    from prospect_flow.kinematics.collision import clearance, clearances
     from prospect_flow.kinematics.rotations import Pose as RigidPose
     from prospect_flow.kinematics.stewart import neutral_pose
     from prospect_flow.planning.ordering import travel_order
-    from prospect_flow.planning.viewpoints import PlanMode, tool_reachable
+    from prospect_flow.planning.viewpoints import arm_model
 
     tools = [(plan.arm_positions_m[i], tool_rotation(plan.arm_rotations[i])) for i in range(len(plan))]
     if not tools:
@@ -217,10 +221,25 @@ def plan_route(
     platforms = [RigidPose(plan.stewart_translations_m[i], plan.stewart_rotations[i]) for i in range(len(plan))]
     neutral = RigidPose(*neutral_pose(geometry=geometry))
     horizon = config.clearance_m + 1e-3  # exact below it: enough to decide
+    arm = arm_model()
+    home = np.array(UR3_HOME_RAD)
+    joints = [arm.inverse(t, r, q0=home).q for t, r in tools]  # at each viewpoint: where its paths start
 
-    def clearance_at(k: int, translation: np.ndarray, rotation: np.ndarray) -> float:
+    def clearance_at(k: int, translations: np.ndarray, rotations: np.ndarray) -> np.ndarray:
         platform = platforms[k] if k >= 0 else neutral
-        return clearance(occupancy, bodies, RigidPose(translation, rotation), platform, horizon_m=horizon).distance_m
+        qs, reached = arm.solve_along(translations, rotations, joints[k] if k >= 0 else home)
+        got = clearances(occupancy, bodies, translations, rotations, platform, horizon_m=horizon,
+                         arm_links=arm.links_many(qs))
+        return np.where(reached, [c.distance_m for c in got], -np.inf)
 
-    reachable = tool_reachable if plan.mode is PlanMode.ARM_ASSISTED else None
-    return route(tools, clearance_at, config=config, top_z_m=top_z_m, order=order, reachable=reachable)
+    def settling(k: int, i: int, stand_off: Pose) -> float:
+        a, b = platforms[k] if k >= 0 else neutral, platforms[i]
+        # the servos' path approximated by the pose's: translation and rotation (geodesic) at a constant rate
+        d, _, _ = check_segment((a.translation, a.rotation), (b.translation, b.rotation),
+                                lambda ts, rs: np.array([clearance(occupancy, bodies, RigidPose(*stand_off),
+                                                                   RigidPose(t, r), horizon_m=horizon).distance_m
+                                                         for t, r in zip(ts, rs, strict=True)]),
+                                step_m=config.step_m, step_rad=config.step_rad)
+        return d
+
+    return route(tools, clearance_at, config=config, top_z_m=top_z_m, order=order, settling=settling)

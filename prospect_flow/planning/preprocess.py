@@ -165,9 +165,11 @@ def preprocess(raw: np.ndarray, *, config: PreprocessConfig | None = None) -> Pr
         "raise preprocess.outlier_std_ratio",
     )
 
-    denoised = keep.astype(np.int64)  # everything in view off the table, noise removed: what must not be hit
     labels = _dbscan(o3d, pts[keep], cfg)
     clustered = labels >= 0
+    # everything in view off the table that forms a surface (any cluster: the object, clutter): what
+    # must not be hit; the isolated returns DBSCAN leaves out are flying pixels, not things
+    denoised = keep[clustered].astype(np.int64)
     if not clustered.any():
         raise PlanningError(
             f"preprocessing step 'cluster' found no cluster in {keep.size} points "

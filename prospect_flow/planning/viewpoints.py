@@ -77,6 +77,7 @@ class PlanMode(enum.Enum):
 class DropReason(enum.Enum):
     UNREACHABLE = "stewart-unreachable"
     COLLISION = "collision"  # closer than the clearance to the object or the table at every roll
+    ARM_UNREACHABLE = "arm-unreachable"  # clear at some roll, but the arm reaches none of them
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +99,7 @@ class PlanConfig:
     stewart_home_m: tuple[float, float, float] = (0.0, 0.0, 0.08728)
     clearance_m: float = 0.005  # end effector to the object or table (only with an occupancy)
     roll_steps: int = 12  # rolls about the probe axis tried, 360° / roll_steps apart
+    check_arm: bool = True  # with an occupancy: the arm (UR3) must reach each viewpoint with its links clear
 
     def __post_init__(self) -> None:
         for key in ("voxel_size_m", "scan_distance_m"):
@@ -272,9 +274,9 @@ def plan_viewpoints(
         for i in np.flatnonzero(ok):
             found = clear.roll(int(i), arm_b[i], arm_rot_b[i], stewart_t[i], stewart_rot[i],
                                rot_cb @ tips[i] + trans_cb, rot_cb @ look[i])
-            if isinstance(found, str):
+            if isinstance(found, DroppedViewpoint):
                 ok[i] = False
-                dropped.append(DroppedViewpoint(int(i), DropReason.COLLISION, found))
+                dropped.append(found)
             elif found[0] != 0.0:
                 rolls[i], arm_b[i], arm_rot_b[i] = found
                 offsets[i] = tips[i] - rot_cb.T @ (arm_b[i] - trans_cb)
@@ -325,15 +327,16 @@ ARM_SHARES = (1.0, 0.75, 0.5, 0.25, 0.0)  # the arm's share of a viewpoint's til
 
 
 @functools.cache
-def _ur3():
+def arm_model():
+    """The arm the planner checks reach and links with: the UR3 model with its collision meshes."""
     from prospect_flow.kinematics.arm import ArmModel
 
-    return ArmModel.ur3()
+    return ArmModel.ur3(collision=True)
 
 
 def tool_reachable(translation: np.ndarray, tool_rotation: np.ndarray) -> bool:
     """Whether the arm (the UR3 model, kinematics.arm) has an IK solution with the tool frame there."""
-    return bool(_ur3().inverse(translation, tool_rotation).success)
+    return bool(arm_model().inverse(translation, tool_rotation).success)
 
 
 def _arm_reaches(translation: np.ndarray, arm_rotation: np.ndarray) -> bool:
@@ -374,29 +377,30 @@ def _arm_assisted(pts, down, est_normals, tips, up, rot_arm, rot_cb, trans_cb, c
     arm_rot_b = np.zeros((v, 3, 3))
     stewart_rot = np.zeros((v, 3, 3))
     checks = [_ClearanceCheck(occupancy, bodies, geometry, cfg, o[3]) for o in options] if occupancy is not None else []
-    why: dict[int, str] = {}
+    why: dict[int, DroppedViewpoint] = {}
     for i in range(v):
         for k, (a_rot, a_pts, s_rot, ik) in enumerate(options):
             if not bool(ik.reachable[i]):
                 continue
             t_b, r_b = rot_cb @ a_pts[i] + trans_cb, rot_cb @ a_rot[i]
-            if checks:
+            if checks:  # with check_arm, the arm's reach and links are checked with the roll
                 found = checks[k].roll(i, t_b, r_b, stewart_t[i], s_rot[i], rot_cb @ tips[i] + trans_cb,
                                        rot_cb @ look[i])
-                if isinstance(found, str):
+                if isinstance(found, DroppedViewpoint):
                     why.setdefault(i, found)
                     continue
                 rolls[i], t_b, r_b = found
-            if ARM_SHARES[k] > 0 and not _arm_reaches(t_b, r_b):
-                why.setdefault(i, f"the arm cannot reach the tool pose tilted by {ARM_SHARES[k]:g} of "
-                                  f"{angle[i]:.3f} rad")
+            if not (checks and cfg.check_arm) and ARM_SHARES[k] > 0 and not _arm_reaches(t_b, r_b):
+                why.setdefault(i, DroppedViewpoint(i, DropReason.ARM_UNREACHABLE, "the arm cannot reach the tool "
+                                                   f"pose tilted by {ARM_SHARES[k]:g} of {angle[i]:.3f} rad"))
                 continue  # a smaller share leaves more of the tilt to the platform
             chosen[i], arm_b[i], arm_rot_b[i], stewart_rot[i] = k, t_b, r_b, s_rot[i]
             break
     dropped = []
     for i in np.flatnonzero(chosen < 0):
         if i in why:
-            dropped.append(DroppedViewpoint(int(i), DropReason.COLLISION, f"{why[i]} (every arm share of the tilt "
+            first = why[i]  # the whole tilt's reason: the share tried first
+            dropped.append(DroppedViewpoint(int(i), first.reason, f"{first.detail} (every arm share of the tilt "
                                             "tried)"))
         else:
             dropped.append(DroppedViewpoint(int(i), DropReason.UNREACHABLE, "Stewart pose unreachable at every "
@@ -411,25 +415,29 @@ def _arm_assisted(pts, down, est_normals, tips, up, rot_arm, rot_cb, trans_cb, c
 
 
 class _ClearanceCheck:
-    """Clearance of one viewpoint's end effector, and the smallest roll about its probe axis that clears it."""
+    """Clearance of one viewpoint's end effector and arm, and the smallest roll about its probe axis
+    that clears them (and that the arm reaches: the UR3's closed-form IK, its links' collision hulls)."""
 
     def __init__(self, occupancy: ObjectOccupancy, bodies: EndEffectorBodies | None, geometry: StewartGeometry,
                  cfg: PlanConfig, ik: StewartIK | None) -> None:
         from prospect_flow.kinematics import collision
 
-        self._clearance = collision.clearance
+        self._clearance, self._clearances = collision.clearance, collision.clearances
         self._occupancy = occupancy
         self._bodies = bodies if bodies is not None else collision.EndEffectorBodies.from_geometry(geometry)
         self._limit = cfg.clearance_m
         self._ik = ik
+        self._arm = arm_model() if cfg.check_arm else None
+        self._fixed = self._bodies.turn_onto_themselves
         step = 2.0 * math.pi / cfg.roll_steps  # +1, -1, +2, -2, ... steps; each angle once
         self._rolls = [k * sign * step for k in range(1, cfg.roll_steps // 2 + 1) for sign in (1, -1)
                        if not (sign < 0 and 2 * k == cfg.roll_steps)]
 
     def roll(self, i: int, arm_t: np.ndarray, arm_r: np.ndarray, stewart_t: np.ndarray, stewart_r: np.ndarray,
-             tip: np.ndarray, axis: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | str:
+             tip: np.ndarray, axis: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | DroppedViewpoint:
         """(roll rad, arm point, arm frame rotation) of viewpoint i's smallest clearing roll about the
-        probe ray (`tip`, unit `axis`; arm base frame), else why none clears it."""
+        probe ray (`tip`, unit `axis`; arm base frame), else why none clears it (a DroppedViewpoint)."""
+        from prospect_flow.kinematics.arm import UR3_HOME_RAD
         from prospect_flow.kinematics.rotations import Pose, rotvec_to_matrix
 
         platform = Pose(stewart_t, stewart_r)
@@ -437,17 +445,46 @@ class _ClearanceCheck:
         if self._ik is not None and bool(self._ik.reachable[i]):
             angles = self._ik.angles[i]
         tool_r = arm_r @ _FLIP  # the planner's arm frame → the tool (Stewart base) frame
-        planned = None
-        for roll in (0.0, *self._rolls):
-            turn = rotvec_to_matrix(roll * axis)
-            t, r = tip + turn @ (arm_t - tip), turn @ tool_r
-            got = self._clearance(self._occupancy, self._bodies, Pose(t, r), platform, angles, horizon_m=self._limit)
-            if got.distance_m >= self._limit:
-                return roll, t, r @ _FLIP
-            if planned is None:
-                planned = got
-        tried = f"{len(self._rolls) + 1} rolls about the probe axis" if self._rolls else "no roll"
-        return f"{planned.describe()} (clearance {self._limit * 1e3:g} mm; {tried} tried)"
+        rolls = np.array([0.0, *self._rolls])
+        turns = rotvec_to_matrix(rolls[:, None] * axis)  # (R, 3, 3) about the probe ray through the tip
+        ts, rs = tip + (arm_t - tip) @ turns.transpose(0, 2, 1), turns @ tool_r
+
+        def ee(sel: slice) -> list:
+            count = len(rolls[sel])
+            return self._clearances(self._occupancy, self._bodies, ts[sel], rs[sel], platform,
+                                    None if angles is None else np.repeat(angles[None], count, axis=0),
+                                    horizon_m=self._limit)
+
+        planned = ee(slice(0, 1))[0]
+        if planned.distance_m < self._limit and planned.body in self._fixed:  # no roll moves it: none clears it
+            return DroppedViewpoint(i, DropReason.COLLISION, f"{planned.describe()} (clearance {self._limit * 1e3:g} "
+                                    f"mm; no roll about the probe axis moves the {planned.body})")
+        found = [planned]  # the other rolls' end effector, at once, when roll 0 does not do
+        arm_out, first = 0, None
+        for k in range(len(rolls)):
+            if k == len(found):
+                found += ee(slice(1, None))
+            got = found[k]
+            if got.distance_m < self._limit:
+                first = first or got
+                continue
+            if self._arm is None:
+                return float(rolls[k]), ts[k], rs[k] @ _FLIP
+            reach = self._arm.inverse(ts[k], rs[k], q0=UR3_HOME_RAD)
+            if not reach.success:
+                arm_out += 1
+                continue
+            with_arm = self._clearance(self._occupancy, self._bodies, Pose(ts[k], rs[k]), platform, angles,
+                                       horizon_m=self._limit, arm_links=self._arm.links(reach.q))
+            if with_arm.distance_m >= self._limit:
+                return float(rolls[k]), ts[k], rs[k] @ _FLIP
+            first = first or with_arm
+        tried = f"{len(rolls)} rolls about the probe axis" if self._rolls else "no roll"
+        if first is None:  # clear at every roll the arm does not reach
+            return DroppedViewpoint(i, DropReason.ARM_UNREACHABLE, f"the arm reaches none of the {arm_out} clear "
+                                    f"tool poses ({tried} tried)")
+        return DroppedViewpoint(i, DropReason.COLLISION, f"{first.describe()} (clearance {self._limit * 1e3:g} mm; "
+                                f"{tried} tried)")
 
 
 def plan_from_raw(

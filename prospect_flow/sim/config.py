@@ -12,12 +12,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from prospect_flow.errors import ConfigError
+from prospect_flow.sim.light import RoomSpectrum
 from prospect_flow.sim.spectra import DEFAULT_WAVELENGTH_COEFFS
 
 __all__ = [
     "ArmSimConfig",
     "CameraSimConfig",
     "LampSimConfig",
+    "RoomLightSimConfig",
     "ServoSimConfig",
     "SimRigConfig",
     "SpectrometerSimConfig",
@@ -53,6 +55,9 @@ class LampSimConfig:
     angles_deg: tuple[float, float, float] = (-30.0, 90.0, 210.0)
     aim_distance_m: float = 0.03  # the three beams cross on the probe axis this far out
     beam_exponent: float = 4.0  # cos^m beam profile (half power at ~34°)
+    # luminous flux of one hot lamp (its intensity on the beam axis is flux·(m + 1)/2π): the paper gives
+    # 5 V miniature QTH lamps (Ocean Insight) without a rating; 15 lm is a 5 V ~1 W halogen bulb (assumed)
+    luminous_flux_lm: float = 15.0
     switch_ns: int = 2_000_000  # MOSFET switch + board acknowledgement
 
 
@@ -78,6 +83,34 @@ class SpectrometerSimConfig:
     reference_distance_m: float = 0.03  # the white tile is held at the nominal scan distance
     max_cone_depth_m: float = 0.25  # farther surfaces contribute nothing measurable
     visibility_tolerance_m: float = 3e-4
+    # surface elements integrated per footprint: a larger cone is thinned evenly (areas scaled up) so a
+    # new pose costs the same on any scene density (1M points: ~0.25 mm² per element at 3 cm)
+    max_elements: int = 4096
+    specular: bool = True  # the surfaces' microfacet specular lobe (sim.brdf); False: Lambertian bodies only
+    lamp_shadows: bool = True  # each element's ray toward each lamp (False: lamps light every element)
+
+    def __post_init__(self) -> None:
+        if self.max_elements < 64:
+            raise ConfigError(f"max_elements: need at least 64 surface elements, got {self.max_elements}")
+
+
+@dataclass(frozen=True, slots=True)
+class RoomLightSimConfig:
+    """Room light reaching the scene and so the fiber (sim.light): not removed by the dark reference.
+
+    500 lx at the table: the maintained illuminance EN 12464-1:2021 asks for in laboratories.
+    """
+
+    spectrum: RoomSpectrum = RoomSpectrum.FLUORESCENT
+    illuminance_lux: float = 500.0  # horizontal, at the table, unshaded; 0: a dark room
+    shade_radius_m: float = 0.065  # the probe's top platform (r ≈ 65 mm) shades the surface under it
+    directions: int = 48  # sky directions sampled per surface element
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.illuminance_lux) and self.illuminance_lux >= 0.0):
+            raise ConfigError(f"illuminance_lux: must be a finite number >= 0, got {self.illuminance_lux!r}")
+        if self.directions < 8:
+            raise ConfigError(f"directions: need at least 8, got {self.directions}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,6 +180,7 @@ class SimRigConfig:
     scene_center_m: tuple[float, float] = (0.30, 0.0)
     servo: ServoSimConfig = field(default_factory=ServoSimConfig)
     lamps: LampSimConfig = field(default_factory=LampSimConfig)
+    room_light: RoomLightSimConfig = field(default_factory=RoomLightSimConfig)
     spectrometer: SpectrometerSimConfig = field(default_factory=SpectrometerSimConfig)
     tof: ToFSimConfig = field(default_factory=ToFSimConfig)
     arm: ArmSimConfig = field(default_factory=ArmSimConfig)
@@ -184,6 +218,7 @@ class SimRigConfig:
 _DEVICE_SECTIONS = {
     "servo": ServoSimConfig,
     "lamps": LampSimConfig,
+    "room_light": RoomLightSimConfig,
     "spectrometer": SpectrometerSimConfig,
     "tof": ToFSimConfig,
     "arm": ArmSimConfig,

@@ -18,6 +18,7 @@ from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix, matrix_
 from prospect_flow.kinematics.stewart import N_LEGS, TICKS_PER_REV
 from prospect_flow.kinematics.tof import VL53L4CDStatus
 from prospect_flow.runtime.clock import NS_PER_S
+from prospect_flow.sim.brdf import fresnel_hemispherical, optics_for
 from prospect_flow.sim.config import (
     ArmSimConfig,
     CameraSimConfig,
@@ -25,8 +26,22 @@ from prospect_flow.sim.config import (
     SpectrometerSimConfig,
     ToFSimConfig,
 )
-from prospect_flow.sim.optics import axis_frame, collection_weights, reference_tile
-from prospect_flow.sim.spectra import detector_efficiency, planck_relative, wavelength_axis
+from prospect_flow.sim.contact import (
+    ContactEvent,
+    ContactStopError,
+    Motion,
+    Segment,
+    first_contact,
+)
+from prospect_flow.sim.light import luminous_efficacy, room_spectrum, sky_directions
+from prospect_flow.sim.optics import Interfaces, Lamps, RoomLight, axis_frame, element_light, reference_tile
+from prospect_flow.sim.spectra import (
+    detector_efficiency,
+    material_reflectance,
+    planck_radiance,
+    planck_relative,
+    wavelength_axis,
+)
 from prospect_flow.sim.world import ProbeCover, World
 
 __all__ = [
@@ -218,13 +233,17 @@ def _quantise(d: float, config: ToFSimConfig) -> float:
 
 
 class Footprint:
-    """What the last integration saw: surface-sample indices, their collected-power weights (relative)
-    and the probe pose; `reference` names the tile or cap in front of the fiber instead."""
+    """What the last integration saw: surface-sample indices, their collected-power weights (relative,
+    lamp light carried by each element's reflectance), their grey specular weights from the lamps, and
+    the probe pose; `reference` names the tile or cap in front of the fiber instead. Each element stands
+    for `stride` scene samples (a cone holding more than max_elements is thinned evenly)."""
 
-    __slots__ = ("indices", "weights", "tip", "axis", "reference")
+    __slots__ = ("indices", "weights", "specular", "tip", "axis", "reference", "stride")
 
-    def __init__(self, indices, weights, tip, axis, reference: str) -> None:
+    def __init__(self, indices, weights, tip, axis, reference: str, *, specular=None, stride: float = 1.0) -> None:
         self.indices, self.weights, self.tip, self.axis, self.reference = indices, weights, tip, axis, reference
+        self.specular = np.zeros_like(weights) if specular is None else specular
+        self.stride = stride
 
     def material_fractions(self, scene) -> np.ndarray:
         """(K,) share of the collected power from each endmember of the scene."""
@@ -232,9 +251,37 @@ class Footprint:
         total = c.sum()
         return c / total if total > 0 else c
 
+    @property
+    def specular_fraction(self) -> float:
+        """Share of the collected lamp power reflected specularly (grey) rather than by the bodies."""
+        total = float(self.weights.sum() + self.specular.sum())
+        return float(self.specular.sum()) / total if total > 0 else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class _Collected:
+    """One footprint's collected light as spectra factors on the axis (B,) and grey terms:
+    signal ∝ lamp·(lamp_body + lamp_specular) + room·(sky_body + sky_specular) + room·ρ_table·(table_…)."""
+
+    lamp_body: np.ndarray
+    lamp_specular: float
+    sky_body: np.ndarray
+    sky_specular: float
+    table_body: np.ndarray
+    table_specular: float
+
+
+_TILE_CACHE = 8  # reference tiles remembered (by distance and probe orientation)
+
 
 class SimSpectrometer(_Device):
-    """Spectrometer: acceptance-cone integration over the scene with lamp irradiance and detector noise."""
+    """Spectrometer: acceptance-cone integration over the scene with detector noise.
+
+    Light: the lamps (shadowed per element, sim.optics), the room light (sim.light: not removed by the
+    dark reference, seen by the white tile too), reflected by each material's body and specular lobe
+    (sim.brdf). One-bounce interreflection between scene surfaces is not modelled: per element it
+    needs the whole lamp-lit neighbourhood as emitters (N × M form factors with visibility), well
+    beyond the 20 ms a new pose may cost; the table's diffuse room light is the one bounce kept."""
 
     _name = "spectrometer"
 
@@ -253,14 +300,36 @@ class SimSpectrometer(_Device):
         )
         self._integration_us = int(config.integration_time_us)
         self._cache_key: tuple | None = None
-        self._cache: tuple[np.ndarray, Footprint] | None = None
-        self._tile_cache: dict[float, float] = {}
+        self._cache: tuple[_Collected, Footprint] | None = None
+        self._tile_cache: dict[tuple, _Collected] = {}
         self.last_footprint: Footprint | None = None
+        lamps, room = world.config.lamps, world.config.room_light
+        wl = self._wavelengths
+        # photometry: lamp spectral intensity per cd and room spectral irradiance per lux, on the axis
+        peak = float(np.max(planck_radiance(wl, lamps.filament_k)))
+        lamp_lm = luminous_efficacy(lambda lam: planck_radiance(lam, lamps.filament_k) / peak)
+        intensity_cd = lamps.luminous_flux_lm * (lamps.beam_exponent + 1.0) / (2.0 * math.pi)  # cos^m lobe
+        self._lamp_scale = intensity_cd / lamp_lm
+        self._room = room_spectrum(room.spectrum, wl) * (room.illuminance_lux / luminous_efficacy(
+            lambda lam: room_spectrum(room.spectrum, lam)))
+        self._sky = sky_directions(room.directions)
+        scene = world.scene
+        names = scene.endmember_names
+        self._table = scene.endmembers[names.index("table")] if "table" in names else material_reflectance(
+            "table", wl)
+        optics = [optics_for(n) for n in names]
+        self._index = np.array([o.index for o in optics])
+        self._alpha = np.array([o.alpha for o in optics])
+        self._fresnel_hemi = np.array([fresnel_hemispherical(o.index) for o in optics])
+        self._glossy = np.array([o.specular for o in optics])
+        self._tile_optics = optics_for("spectralon")
         self._gain = 1.0
-        white = self._tile_geometry(config.reference_distance_m)
-        hot = planck_relative(self._wavelengths, world.config.lamps.filament_k, world.config.lamps.filament_k)
-        # counts per unit collected power at the default integration time (calibration of the sim)
-        self._gain = config.white_peak_fraction * config.max_count / float(np.max(white * hot * self._response))
+        white = self._tile_light(config.reference_distance_m, Pose(np.zeros(3), np.eye(3)))
+        hot = planck_relative(wl, lamps.filament_k, lamps.filament_k)
+        # counts per unit collected power at the default integration time (calibration of the sim): the
+        # lamps alone on the white tile peak at white_peak_fraction of full scale
+        lamp_white = self._lamp_scale * hot * self._response * config.tile_reflectance * white.lamp_body
+        self._gain = config.white_peak_fraction * config.max_count / float(np.max(lamp_white))
 
     @property
     def wavelengths_nm(self) -> np.ndarray:
@@ -312,49 +381,79 @@ class SimSpectrometer(_Device):
         """Mean photo-signal (B,) counts, dark excluded, for an integration centred on t_ns."""
         world = self._world
         lamps = world.config.lamps
-        temperature = world.lamp_temperature(t_ns)
-        if world.cover is ProbeCover.DARK or temperature <= lamps.ambient_k + 1.0:
+        if world.cover is ProbeCover.DARK:  # the cap: no light at all, lamps or room
             self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, world.cover.value)
             return np.zeros(self._wavelengths.size)
-        emission = planck_relative(self._wavelengths, temperature, lamps.filament_k)
+        temperature = world.lamp_temperature(t_ns)
+        hot = temperature > lamps.ambient_k + 1.0
+        emission = planck_relative(self._wavelengths, temperature, lamps.filament_k) if hot else 0.0
+        plat = world.platform_world(t_ns)
         if world.cover is ProbeCover.WHITE:
-            geometry = self._tile_geometry(world.cover_distance_m) * self._config.tile_reflectance
+            light = self._tile_light(world.cover_distance_m, plat)
+            rho = self._config.tile_reflectance
+            light = _Collected(rho * light.lamp_body, 0.0, rho * light.sky_body, 0.0, rho * light.table_body, 0.0)
             self.last_footprint = Footprint(np.empty(0, np.int64), np.empty(0), None, None, world.cover.value)
         else:
-            coefficients, footprint = self._scene_footprint(t_ns)
-            geometry = coefficients @ world.scene.endmembers
+            light, footprint = self._scene_footprint(plat)
             self.last_footprint = footprint
+        lamp = self._lamp_scale * emission * (light.lamp_body + light.lamp_specular)
+        room = self._room * (light.sky_body + light.sky_specular + self._table * (light.table_body
+                                                                                   + light.table_specular))
         scale = self._gain * self._integration_us / self._config.integration_time_us
-        return scale * emission * self._response * geometry
+        return scale * self._response * (lamp + room)
 
-    def _tile_geometry(self, distance_m: float) -> float:
-        """Collected power from a Lambertian white (ρ = 1) tile across the probe axis at distance_m."""
-        if distance_m not in self._tile_cache:
+    def _room_light(self, plat: Pose) -> RoomLight | None:
+        c = self._world.config.room_light
+        if c.illuminance_lux <= 0.0:
+            return None
+        d, w = self._sky
+        return RoomLight(d, w, plat.apply(np.zeros(3)), plat.rotation @ self._world.layout.axis, c.shade_radius_m)
+
+    def _lamps(self, plat: Pose) -> Lamps:
+        lamps, axes = self._world.lamp_geometry()
+        return Lamps(plat.apply(lamps), axes @ plat.rotation.T, self._world.config.lamps.beam_exponent)
+
+    def _tile_light(self, distance_m: float, plat: Pose) -> _Collected:
+        """Light collected from a white (ρ = 1) Spectralon tile across the probe axis at distance_m; the room
+        light on it depends on the probe's orientation (the platform shades the tile as it shades a surface)."""
+        key = (distance_m, plat.rotation.tobytes())
+        if key not in self._tile_cache:
             pts, area = reference_tile(distance_m, self._config.na)
-            normals = np.broadcast_to([0.0, 0.0, -1.0], pts.shape)
-            lamps, axes = self._world.lamp_geometry()
-            tip, axis = self._world.layout.fiber_tip, self._world.layout.axis
-            w = collection_weights(
-                pts + tip, normals, area, tip, axis, lamps, axes, self._world.config.lamps.beam_exponent
-            )
-            self._tile_cache[distance_m] = float(w.sum())
-        return self._tile_cache[distance_m]
+            layout = self._world.layout
+            frame = axis_frame(layout.axis)
+            local = pts @ frame.T + layout.fiber_tip
+            n = pts.shape[0]
+            o = self._tile_optics
+            faces = Interfaces(np.full(n, o.index), np.full(n, o.alpha), np.zeros(n), np.zeros(n, dtype=bool))
+            normal = plat.rotation @ -layout.axis
+            light = element_light(plat.apply(local), np.broadcast_to(normal, (n, 3)).copy(), area,
+                                  plat.apply(layout.fiber_tip), plat.rotation @ layout.axis, self._lamps(plat),
+                                  self._room_light(plat), faces, specular=False)
+            if len(self._tile_cache) >= _TILE_CACHE:
+                self._tile_cache.pop(next(iter(self._tile_cache)))
+            self._tile_cache[key] = _Collected(float(light.lamp_body.sum()), 0.0, float(light.sky_body.sum()), 0.0,
+                                               float(light.table_body.sum()), 0.0)
+        return self._tile_cache[key]
 
-    def _scene_footprint(self, t_ns: int) -> tuple[np.ndarray, Footprint]:
-        plat = self._world.platform_world(t_ns)
+    def _scene_footprint(self, plat: Pose) -> tuple[_Collected, Footprint]:
         key = (plat.translation.tobytes(), plat.rotation.tobytes())
         if key != self._cache_key:
             self._cache = self._compute_footprint(plat)
             self._cache_key = key
         return self._cache
 
-    def _compute_footprint(self, plat: Pose) -> tuple[np.ndarray, Footprint]:
+    def _compute_footprint(self, plat: Pose) -> tuple[_Collected, Footprint]:
         world, c = self._world, self._config
         scene = world.scene
         tip = plat.apply(world.layout.fiber_tip)
         axis = plat.rotation @ world.layout.axis
         depth = world.cone_depth(tip, axis, c.max_cone_depth_m)
         idx = scene.associator.query(tip, axis, depth)
+        area_scale = 1.0
+        if idx.size > c.max_elements:  # thin evenly: every k-th sample stands for k (the sampling is uniform)
+            step = -(-idx.size // c.max_elements)
+            area_scale = idx.size / idx[::step].size
+            idx = idx[::step]
         pts = scene.points[idx]
         nrm = scene.normals[idx].astype(np.float64)
         v = pts - tip
@@ -365,18 +464,28 @@ class SimSpectrometer(_Device):
             t_hit, _, _ = world.cast_rays(np.broadcast_to(tip, pts.shape), v / s[:, None])
             seen = t_hit >= s - c.visibility_tolerance_m
             idx, pts, nrm = idx[seen], pts[seen], nrm[seen]
-        lamps, axes = world.lamp_geometry()
-        w = collection_weights(
-            pts,
-            nrm,
-            scene.area_m2[idx].astype(np.float64),
-            tip,
-            axis,
-            plat.apply(lamps),
-            axes @ plat.rotation.T,
-            world.config.lamps.beam_exponent,
-        )
-        return scene.endmember_weights(idx, w), Footprint(idx, w, tip, axis, ProbeCover.NONE.value)
+        # each element's interface: its dominant endmember's
+        pair, frac = scene.material[idx], scene.fraction[idx]
+        dominant = np.where(frac < 0.5, pair[:, 0], pair[:, 1])
+        faces = Interfaces(self._index[dominant], self._alpha[dominant], self._fresnel_hemi[dominant],
+                           self._glossy[dominant])
+
+        def occluder(origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+            return world.cast_rays(origins, dirs)[0]
+
+        light = element_light(pts, nrm, scene.area_m2[idx].astype(np.float64) * area_scale, tip, axis,
+                              self._lamps(plat), self._room_light(plat), faces,
+                              occluder=occluder if c.lamp_shadows else None,
+                              shadow_tolerance_m=c.visibility_tolerance_m, specular=c.specular)
+        k = scene.endmembers.shape[0]
+        m0, m1 = pair[:, 0], pair[:, 1]
+        f = frac.astype(np.float64)
+        body = np.stack([np.bincount(m0, w * (1.0 - f), minlength=k) + np.bincount(m1, w * f, minlength=k)
+                         for w in (light.lamp_body, light.sky_body, light.table_body)]) @ scene.endmembers
+        collected = _Collected(body[0], float(light.lamp_specular.sum()), body[1], float(light.sky_specular.sum()),
+                               body[2], float(light.table_specular.sum()))
+        return collected, Footprint(idx, light.lamp_body, tip, axis, ProbeCover.NONE.value,
+                                    specular=light.lamp_specular, stride=area_scale)
 
 
 # --- arm --------------------------------------------------------------------------------------
@@ -384,15 +493,18 @@ class SimSpectrometer(_Device):
 
 @dataclass(frozen=True, slots=True)
 class ArmMove:
-    """A planned arm move: the tool pose it ends at (world), the joints there (6,) rad, its duration."""
+    """A planned arm move: the tool pose it ends at (world), the joints there (6,) rad, its duration;
+    `contact`: the move touches the scene there and ends at its last clear pose before it (None: clear)."""
 
     pose: Pose
     joints_rad: np.ndarray
     duration_ns: int
+    contact: ContactEvent | None = None
 
 
 class SimArm(_Device):
-    """Arm: moves the tool frame (the Stewart base) with UR3 reachability, move time and repeatability."""
+    """Arm: moves the tool frame (the Stewart base) with UR3 reachability, move time and repeatability,
+    and stops short of the scene (a protective stop) when a move would touch it."""
 
     _name = "arm"
 
@@ -406,9 +518,17 @@ class SimArm(_Device):
         self.move_path([(translation, rotation)])
 
     def move_path(self, poses) -> None:
+        """Make the move `plan_path` plans; one that touches the scene stops at its last clear pose (the
+        UR's protective stop: the world switches the lamps off and records the contact) and raises
+        ContactStopError ("protective stop: contact: ...")."""
         move = self.plan_path(poses)
         self._world.clock.advance_by(move.duration_ns)
         self._world.place_tool(move.pose, move.joints_rad)
+        if move.contact is not None:
+            self._world.report_contact(move.contact)
+            raise ContactStopError(
+                f"protective stop: contact: {move.contact.describe()}; the arm stopped at its last clear pose "
+                f"(tool at {np.round(move.pose.translation, 4).tolist()} m)", move.contact)
 
     def plan_move(self, translation: np.ndarray, rotation: np.ndarray) -> ArmMove:
         """The move `move_tool` makes (where the tool ends up, repeatability included, and how long it
@@ -418,23 +538,65 @@ class SimArm(_Device):
     def plan_path(self, poses) -> ArmMove:
         """The move through `poses` (translation, rotation) in order: every pose reachable (else
         UnreachablePoseError, nothing moved), each segment taking the time a move takes, the via poses
-        passed without settling; where the tool ends up (repeatability included) and when."""
+        passed without settling; where the tool ends up (repeatability included) and when.
+
+        The tool goes in straight segments (rotation slerped), checked against the scene's true surface
+        (sim.contact) at least every 5 mm and 0.05 rad with the arm's joints there (IK seeded from the
+        step before) and the platform as it stands. A move that would touch ends at its last clear pose,
+        when it reaches the contact (no settling), and carries the contact (`ArmMove.contact`)."""
         if len(poses) == 0:
             raise DriverError("move_path needs at least one pose")
         world, c = self._world, self._config
         q, current = world.arm_joints_rad, world.tool_pose()
         seconds = c.settle_s
+        segments = []
         for translation, rotation in poses:
             t, r, result = self._solve(translation, rotation, q)
             distance = float(np.linalg.norm(t - current.translation))
             turn = float(np.linalg.norm(matrix_to_rotvec(r @ current.rotation.T)))
             joints = float(np.max(np.abs(result.q - q)))
-            seconds += max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi)
-            q, current = result.q, Pose(t, r)
+            segment_s = max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi)
+            seconds += segment_s
+            end = Pose(t, r)
+            segments.append((current, end, segment_s))
+            q, current = result.q, end
         noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
         noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
+        stopped = self._first_contact(segments)
+        if stopped is not None:
+            return stopped
         return ArmMove(Pose(current.translation + noise_t, rotvec_to_matrix(noise_r) @ current.rotation), q,
                        round(seconds * NS_PER_S))
+
+    def _first_contact(self, segments: list[tuple[Pose, Pose, float]]) -> ArmMove | None:
+        """The move along `segments` ((start, end, seconds) each) stopped at its first contact, or None."""
+        world = self._world
+        arm, sweep = world.arm_model, world.sweep()
+        platform, angles = world.platform_pose(), world.servo_angles()
+        q = world.arm_joints_rad
+        sweep.check(segments[0][0], platform, angles, arm_links=arm.links(q))  # where it starts
+        elapsed_s = 0.0
+        for start, end, seconds in segments:
+            segment, joints = Segment(start, end), {0.0: q}
+
+            def at(f: float, segment: Segment = segment, joints: dict = joints):
+                nonlocal q
+                pose = segment.at(f)
+                # a few LM steps from the last step's joints: the branch the arm is on (a miss keeps the closest)
+                q = arm.inverse(pose.translation, pose.rotation, q0=q, restarts=0, position_tol=1e-4,
+                                rotation_tol=1e-3).q
+                joints[f] = q
+                return sweep.check(pose, platform, angles, arm_links=arm.links(q))
+
+            found = first_contact(at, segment.steps)
+            if found is not None:
+                clear, touch, hit = found
+                duration_ns = round((elapsed_s + touch * seconds) * NS_PER_S)
+                event = ContactEvent(world.clock.now_ns() + duration_ns, hit.body, hit.obstacle, -hit.distance_m,
+                                     segment.at(touch), platform, Motion.ARM)
+                return ArmMove(segment.at(clear), joints[clear], duration_ns, event)
+            elapsed_s += seconds
+        return None
 
     def _solve(self, translation, rotation, q0: np.ndarray):
         self._check_open()

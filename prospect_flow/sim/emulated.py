@@ -30,6 +30,7 @@ import contextlib
 import json
 import logging
 import os
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -122,6 +123,17 @@ class EmulatedRig:
     def run(self, fn: Callable[[], object]) -> object:
         with self.step():
             return fn()
+
+    @contextlib.contextmanager
+    def released(self) -> Iterator[None]:
+        """Inside a device call: let the other devices' calls run meanwhile, for work that only reads the
+        world (an arm move's plan, checked against the scene at every 5 mm: tens of ms to seconds, more
+        than a Dynamixel status packet may wait)."""
+        self._lock.release()
+        try:
+            yield
+        finally:
+            self._lock.acquire()
 
     def wire(self, device: str, **fields: object) -> None:
         """One line of the wire log: what an emulated device received."""
@@ -304,7 +316,7 @@ class RTDEControlOnWorld:
     simulated arm takes (its speed, its repeatability), stopL halts it where it is by then."""
 
     def __init__(self, rig: EmulatedRig) -> None:
-        self._sim = rig.sim
+        self._rig, self._sim = rig, rig.sim
         self._motion: tuple[int, Pose, np.ndarray, ArmMove] | None = None  # start ns, start pose, joints, move
         self.protective_stop = False
 
@@ -315,7 +327,9 @@ class RTDEControlOnWorld:
         if self._motion is not None or self.protective_stop:
             return False
         try:
-            move = self._sim.arm.plan_path([(np.asarray(p[:3], dtype=float), rotvec_to_matrix(p[3:])) for p in path])
+            with self._rig.released():  # the servos and the board keep answering while the path is checked
+                move = self._sim.arm.plan_path([(np.asarray(p[:3], dtype=float), rotvec_to_matrix(p[3:]))
+                                                for p in path])
         except UnreachablePoseError:
             return False
         world = self._sim.world
@@ -434,7 +448,7 @@ class ApiServer:
         while not self._stop:
             try:
                 conn = self._listener.accept()
-            except (OSError, EOFError) as e:  # a client that failed the handshake, or the listener closed
+            except Exception as e:  # a client that failed the handshake (EOF, reset, wrong key), or the listener closed
                 if self._stop:
                     return
                 log.warning("emulator: refused a connection: %s", e)
@@ -481,8 +495,11 @@ class ApiServer:
 
     def close(self) -> None:
         self._stop = True
-        with contextlib.suppress(OSError, EOFError):
-            Client(self.path, family="AF_UNIX", authkey=AUTHKEY).close()  # wakes accept()
+        # wakes accept() with a bare connection that never answers its challenge: accept fails and the
+        # loop sees the stop (a handshaking Client would wait forever on an accept loop already gone)
+        with contextlib.suppress(OSError), socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as wake:
+            wake.settimeout(1.0)
+            wake.connect(self.path)
         self._thread.join(timeout=5.0)
         self._listener.close()
         for conn in self._conns:

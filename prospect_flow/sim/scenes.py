@@ -8,8 +8,11 @@ endmember spectra, so a million points cost ~50 MB and any point's reflectance i
 
 Scenes: ``checker`` (ColorChecker Classic layout, 24 patches of 36 mm at a 40 mm pitch in a black
 frame, on a 25 mm black foam block), ``slab`` (triangular sandstone slab with three tilted, rough top facets and
-inward-sloping sides, iron-rich bedding), ``boulder`` (rough closed gypsum surface with iron-oxide
-deposits along a vein and in noise-shaped patches, partly sunk into the table).
+inward-sloping sides, iron-rich bedding with ~2.5 mm laminae and 0.8 mm grains of varying staining), ``boulder``
+(rough closed gypsum surface with iron-oxide deposits along a vein and in noise-shaped patches, 1.2 mm
+disseminated hematite grains and 1.5 mm veinlets, partly sunk into the table). The millimetre texture
+(sim.texture) sits below the probe's footprint (r = 17 mm at 3 cm), so a footprint mixes materials; the
+checker keeps its sharp patch edges.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from prospect_flow.sim.spectra import (
     material_reflectance,
     wavelength_axis,
 )
+from prospect_flow.sim.texture import grains, veinlets
 
 __all__ = [
     "SCENE_BUILDERS",
@@ -437,10 +441,19 @@ def _slab(lib: _Library, center: np.ndarray, rng: np.random.Generator):
     bed = rng.normal(size=3) * np.array([0.3, 0.3, 1.0])
     bed /= np.linalg.norm(bed)
     wobble = _fourier_noise(rng, 16, (0.03, 0.12))
+    # millimetre texture from its own stream (the scene's layout draws stay as they were)
+    tex = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+    lamina_wobble = _fourier_noise(tex, 12, (0.005, 0.02))
+    grain_seed = int(tex.integers(1 << 62))
 
     def material(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        layer = np.sin(2.0 * math.pi * (p @ bed) / 0.016 + 1.5 * wobble(p))
-        f = _smoothstep(0.1, 0.8, layer).astype(np.float32)
+        along = p @ bed
+        layer = np.sin(2.0 * math.pi * along / 0.016 + 1.5 * wobble(p))
+        # laminae of ~2.5 mm inside the 16 mm beds, and coarse-sand grains (0.5-1 mm, Wentworth 1922) each
+        # with its own iron staining
+        lamina = np.sin(2.0 * math.pi * along / 0.0025 + 2.0 * lamina_wobble(p))
+        stain = grains(p, 8e-4, grain_seed) - 0.5
+        f = np.clip(_smoothstep(0.1, 0.8, layer) + 0.2 * lamina + 0.5 * stain, 0.0, 1.0).astype(np.float32)
         pair = np.empty((p.shape[0], 2), dtype=np.int16)
         pair[:, 0], pair[:, 1] = buff, red
         return pair, f
@@ -480,10 +493,21 @@ def _boulder(lib: _Library, center: np.ndarray, rng: np.random.Generator):
     vein_n /= np.linalg.norm(vein_n)
     vein_c = np.array([center[0], center[1], 0.04]) + rng.uniform(-0.02, 0.02, size=3)
     patches = _fourier_noise(rng, 20, (0.03, 0.09))
+    # millimetre texture from its own stream (the scene's layout draws stay as they were)
+    tex = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+    veinlet_n = tex.normal(size=(3, 3))
+    veinlet_n /= np.linalg.norm(veinlet_n, axis=1, keepdims=True)
+    veinlet_warp = _fourier_noise(tex, 12, (0.01, 0.05))
+    grain_seed = int(tex.integers(1 << 62))
 
     def material(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         vein = np.exp(-((((p - vein_c) @ vein_n) / 0.012) ** 2))
-        f = np.clip(_smoothstep(0.9, 1.8, patches(p)) + vein * _smoothstep(-0.8, 0.2, patches(p)), 0.0, 1.0)
+        field = patches(p)
+        f = np.clip(_smoothstep(0.9, 1.8, field) + vein * _smoothstep(-0.8, 0.2, field), 0.0, 1.0)
+        # disseminated hematite grains (~1.2 mm), denser in the deposits, and 1.5 mm veinlets
+        g = grains(p, 1.2e-3, grain_seed)
+        f = np.maximum(f, (g < 0.05 + 0.3 * f) * 0.9)
+        f = np.maximum(f, veinlets(p, vein_c, veinlet_n, 1.5e-3, lambda q: 0.004 * veinlet_warp(q)))
         pair = np.empty((p.shape[0], 2), dtype=np.int16)
         pair[:, 0], pair[:, 1] = gypsum, iron
         return pair, f.astype(np.float32)

@@ -18,6 +18,7 @@ __all__ = [
     "colorchecker_reflectance",
     "detector_efficiency",
     "material_reflectance",
+    "planck_radiance",
     "planck_relative",
     "relative_940",
     "wavelength_axis",
@@ -37,18 +38,22 @@ def wavelength_axis(bands: int = 256, coefficients: tuple[float, ...] = DEFAULT_
     return np.polynomial.polynomial.polyval(i, np.asarray(coefficients, dtype=np.float64))
 
 
+def planck_radiance(wavelengths_nm: np.ndarray, temperature_k: float) -> np.ndarray:
+    """Blackbody spectral radiance at `temperature_k` up to a constant: 1 / (λ⁵ (exp(hc/λkT) − 1)), λ in nm."""
+    lam = np.asarray(wavelengths_nm, dtype=np.float64)
+    if temperature_k <= 0:
+        return np.zeros_like(lam)
+    # expm1 of a huge argument overflows to inf: the radiance is then 0, which is right.
+    with np.errstate(over="ignore"):
+        return 1.0 / (lam**5 * np.expm1(_HC_OVER_K_NM / (lam * temperature_k)))
+
+
 def planck_relative(wavelengths_nm: np.ndarray, temperature_k: float, reference_k: float) -> np.ndarray:
     """Blackbody spectral radiance at `temperature_k`, relative to its peak over the axis at `reference_k`."""
     lam = np.asarray(wavelengths_nm, dtype=np.float64)
     if temperature_k <= 0:
         return np.zeros_like(lam)
-
-    def radiance(t: float) -> np.ndarray:
-        # expm1 of a huge argument overflows to inf: the radiance is then 0, which is right.
-        with np.errstate(over="ignore"):
-            return 1.0 / (lam**5 * np.expm1(_HC_OVER_K_NM / (lam * t)))
-
-    return radiance(temperature_k) / float(np.max(radiance(reference_k)))
+    return planck_radiance(lam, temperature_k) / float(np.max(planck_radiance(lam, reference_k)))
 
 
 def detector_efficiency(wavelengths_nm: np.ndarray) -> np.ndarray:

@@ -1,8 +1,11 @@
 """World: the simulated rig's shared state, which every device view reads and changes.
 
 One scene, one ManualClock, the physical models (servos, lamps, arm), what is in front of the fiber,
-the poses (tool, platform, probe, camera) and the ray casts. See the package docstring
-(prospect_flow.sim) for the frames. Lengths in m, angles in rad, times in integer ns.
+the poses (tool, platform, probe, camera), the ray casts, and the contacts: every motion (an arm move,
+SimArm; a servo goal, `command_servos`) is checked against the scene's true surface (sim.contact), and
+one that would touch stops at its last clear pose, switches the lamps off and is recorded
+(`drain_contacts`). See the package docstring (prospect_flow.sim) for the frames. Lengths in m, angles
+in rad, times in integer ns.
 """
 
 from __future__ import annotations
@@ -15,11 +18,26 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from prospect_flow.errors import ConfigError, DriverError, KinematicsError
+from prospect_flow.kinematics.collision import EndEffectorBodies
 from prospect_flow.kinematics.rotations import Pose, rotation_between
-from prospect_flow.kinematics.stewart import N_LEGS, StewartGeometry, forward_kinematics, neutral_pose
+from prospect_flow.kinematics.stewart import (
+    N_LEGS,
+    StewartGeometry,
+    forward_kinematics,
+    inverse_kinematics,
+    neutral_pose,
+)
 from prospect_flow.kinematics.tof import ToFLayout
-from prospect_flow.runtime.clock import ManualClock
+from prospect_flow.runtime.clock import NS_PER_S, ManualClock
 from prospect_flow.sim.config import SimRigConfig
+from prospect_flow.sim.contact import (
+    ContactEvent,
+    Motion,
+    SceneContact,
+    Segment,
+    Sweep,
+    first_contact,
+)
 from prospect_flow.sim.models import LampModel, ServoModel, horn_load_sign
 from prospect_flow.sim.optics import axis_frame
 from prospect_flow.sim.scenes import Scene, build_scene
@@ -54,7 +72,7 @@ def arm_frame_to_tool(rotation: np.ndarray) -> np.ndarray:
 def _ur3() -> ArmModel:
     from prospect_flow.kinematics.arm import ArmModel
 
-    return ArmModel.ur3()
+    return ArmModel.ur3(collision=True)  # the links' meshes too: every arm move is checked against the scene
 
 
 class World:
@@ -101,6 +119,9 @@ class World:
         self._last_pose = self._commanded
         self._camera_pose = camera_pose if camera_pose is not None else _look_at(
             config.camera.eye_m, config.camera.target_m or (*config.scene_center_m, 0.03))
+        self._contact: SceneContact | None = None
+        self._contacts: list[ContactEvent] = []
+        self._drained = 0
 
     def generator(self, stream: str) -> np.random.Generator:
         """The world's one generator for `stream` (a name in STREAMS), derived from the seed."""
@@ -136,7 +157,12 @@ class World:
         return self._servo_model.faults.copy()
 
     def command_servos(self, ticks: np.ndarray) -> None:
-        """Goal ticks (6,) int64 now: every healthy servo starts toward its goal (ticks not checked here)."""
+        """Goal ticks (6,) int64 now: every healthy servo starts toward its goal (ticks not checked here).
+
+        The motion is checked against the scene first (`_platform_motion`): if it would touch, the goal
+        becomes the last clear pose's (the servos stop there, within their usual dead-band and gear
+        play), the lamps go off and the contact is recorded. A goal with no platform pose (FK fails)
+        cannot be checked: the servos go."""
         now = self.clock.now_ns()
         g = self.geometry
         goal = g.servos.to_angles(ticks)
@@ -144,12 +170,52 @@ class World:
         try:
             tr, rot = forward_kinematics(goal, geometry=g, guess=(current.translation, current.rotation))
             commanded = Pose(tr, rot)
-            load = horn_load_sign(g, goal, commanded, self._tool.rotation.T @ _GRAVITY, self.config.servo)
         except KinematicsError:
-            commanded, load = None, np.zeros(N_LEGS)
+            commanded = None
+        contact = None
+        if commanded is not None:
+            stop = self._platform_motion(current, commanded, goal, now)
+            if stop is not None:
+                goal, commanded, contact = stop
+        load = np.zeros(N_LEGS)
+        if commanded is not None:
+            try:
+                load = horn_load_sign(g, goal, commanded, self._tool.rotation.T @ _GRAVITY, self.config.servo)
+            except KinematicsError:
+                commanded = None
         self._servo_model.command(goal, now, load)
         self._commanded = commanded if commanded is not None else self._commanded
         self._pose_cache = None
+        if contact is not None:
+            self.report_contact(contact)
+
+    def _platform_motion(
+        self, start: Pose, end: Pose, goal: np.ndarray, now_ns: int
+    ) -> tuple[np.ndarray, Pose, ContactEvent] | None:
+        """Check the platform's motion from `start` to `end` (Stewart base frame) with the tool where it
+        stands: None if clear, else (the goal angles of the last clear pose, that pose, the contact).
+
+        The servos' own path (each at its rate limit toward its goal) is approximated by the straight
+        pose interpolation (translation linear, rotation slerped, steps of at most 5 mm and 0.05 rad),
+        the horns and rods at each pose by its IK; the contact is stamped when the servos would reach
+        it along that path (the move's duration at the rate limit, prorated)."""
+        g, tool, sweep, segment = self.geometry, self._tool, self.sweep(), Segment(start, end)
+        sweep.check(tool, start, self.servo_angles(now_ns))  # where it stands: the start of the sweep
+
+        def at(f: float):
+            pose = segment.at(f)
+            return sweep.check(tool, pose, inverse_kinematics(pose.translation, pose.rotation, g).angles)
+
+        found = first_contact(at, segment.steps)
+        if found is None:
+            return None
+        clear, touch, hit = found
+        stop = segment.at(clear)
+        angles = goal if clear >= 1.0 else inverse_kinematics(stop.translation, stop.rotation, g).angles
+        travel_s = float(np.max(np.abs(goal - self.servo_angles(now_ns)))) / self.config.servo.max_speed_rad_s
+        event = ContactEvent(now_ns + round(touch * travel_s * NS_PER_S), hit.body, hit.obstacle, -hit.distance_m, tool,
+                             segment.at(touch), Motion.PLATFORM)
+        return angles, stop, event
 
     def follow_servos(self, angles: np.ndarray) -> None:
         """Real servos drive this world (a mixed rig): they now stand at `angles` (6,) rad, measured."""
@@ -214,6 +280,36 @@ class World:
     def place_tool(self, pose: Pose, joints_rad: np.ndarray) -> None:
         """The arm now stands at `joints_rad` (6,) rad with the tool (Stewart base) at `pose` in the world."""
         self._tool, self._arm_q = pose, np.asarray(joints_rad, dtype=float)
+
+    # --- contact ------------------------------------------------------------------------------
+
+    @property
+    def contact(self) -> SceneContact:
+        """Clearance of the end effector (this world's geometry) and the arm to the scene's true surface."""
+        if self._contact is None:
+            self._contact = SceneContact(self.scene, EndEffectorBodies.from_geometry(self.geometry, self.layout))
+        return self._contact
+
+    def sweep(self) -> Sweep:
+        """A fresh check of one motion against the true surface, pose by pose (sim.contact.Sweep)."""
+        return self.contact.sweep()
+
+    def report_contact(self, event: ContactEvent) -> None:
+        """A motion touched the scene (and stopped at its last clear pose): the lamps go off now and the
+        event is kept for `drain_contacts`."""
+        self.switch_lamps(False)
+        self._contacts.append(event)
+
+    @property
+    def contacts(self) -> tuple[ContactEvent, ...]:
+        """Every contact so far, oldest first."""
+        return tuple(self._contacts)
+
+    def drain_contacts(self) -> list[ContactEvent]:
+        """The contacts since the last drain, oldest first (the sim node publishes them)."""
+        new = self._contacts[self._drained:]
+        self._drained = len(self._contacts)
+        return new
 
     # --- references ---------------------------------------------------------------------------
 

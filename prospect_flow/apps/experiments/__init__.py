@@ -1,6 +1,6 @@
 """The paper's experiments on the simulated rig (`prospect experiment NAME`).
 
-- ablation (ablation.py): the boulder in the three planner modes, SAM to normal matching (Table I).
+- ablation (ablation.py): boulder, checker and slab in every planner mode, SAM to normal matching (Table I).
 - alignment (alignment.py): nominal vs lifted vs tilted probe over a ColorChecker patch (Fig. 7).
 - kinematics (kinematics.py): random platform poses, commanded vs true pose (§IV-B).
 

@@ -1,8 +1,12 @@
-"""Ablation of normal matching (paper §VI, Table I, Fig. 8): the boulder scanned in the three planner modes.
+"""Ablation of normal matching (paper §VI, Table I, Fig. 8): each scene scanned in every planner mode.
 
-Every mode scans the same simulated world (same seed: same scene, same depth frame, same object
-cloud), so the three 4D clouds share their points and are compared point by point: SAM between the
-ablation's spectrum and the normal-matching spectrum, over the points both observed.
+Scenes: the boulder (the paper's), the checker and the slab; modes: normal matching (the paper's
+PROSPECT, the reference), arm-assisted (the default planner mode: the arm tilts the Stewart base,
+normals still matched) and the paper's two ablations, three-axis and no-rotation. Every mode scans
+the same simulated world (same seed: same scene, same depth frame, same object cloud), so the 4D
+clouds of one scene share their points and are compared point by point: SAM between the mode's
+spectrum and the normal-matching spectrum over the points both observed, and SAM of every mode to
+the sim's true reflectance over the points all modes observed.
 
 Tilt of a point = angle between its surface normal and vertical, from normals estimated with Open3D
 on the scan's object cloud (the 4D cloud's points; radius 1 cm, 30 neighbours). The sign of an
@@ -23,13 +27,15 @@ from prospect_flow.apps.experiments.paper import PAPER_SAM
 from prospect_flow.errors import ProspectError
 from prospect_flow.spectral.sam import SamSummary, compare_clouds, sam
 
-__all__ = ["ABLATIONS", "AblationComparison", "AblationResult", "ModeScan", "TiltBin", "format_ablation",
-           "run_ablation"]
+__all__ = ["ABLATIONS", "SCENES", "AblationComparison", "AblationResult", "ModeScan", "SceneAblation", "TiltBin",
+           "format_ablation", "run_ablation"]
 
 BASELINE = "normal"
 ABLATIONS = ("three-axis", "no-rotation")
 ARM_ASSISTED = "arm-assisted"  # scanned beside them: the arm tilts the Stewart base, normals still matched
 SCANNED = (BASELINE, ARM_ASSISTED, *ABLATIONS)
+COMPARED = SCANNED[1:]  # each against normal matching
+SCENES = ("boulder", "checker", "slab")
 FULL_VOXEL_M = 0.05  # paper: sparse scans at 5 cm
 QUICK_VOXEL_M = 0.06  # enough viewpoints survive the clearance check with the probe held vertical
 NORMAL_RADIUS_M = 0.01
@@ -50,6 +56,7 @@ class ModeScan:
     observed_fraction: float  # of the object cloud
     truth_sam_mean: float  # mean SAM (rad) to the true reflectance of the nearest surface sample, common points
     drops: dict[str, int] = field(default_factory=dict)  # "DROP_COLLISION" -> how many
+    truth_tilt_spearman: float = math.nan  # rank correlation of the per-point SAM to the truth with tilt
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,10 +81,11 @@ class AblationComparison:
 
 
 @dataclass(frozen=True, slots=True)
-class AblationResult:
-    seed: int
-    voxel_m: float
-    n_points: int  # points of the object cloud (shared by the three scans)
+class SceneAblation:
+    """One scene in every mode."""
+
+    scene: str
+    n_points: int  # points of the object cloud (shared by the scans)
     n_common: int  # points every scan observed (where SAM to the truth is taken)
     scans: tuple[ModeScan, ...]
     comparisons: tuple[AblationComparison, ...]
@@ -91,44 +99,103 @@ class AblationResult:
         return next(c for c in self.comparisons if c.mode == mode)
 
 
+@dataclass(frozen=True, slots=True)
+class AblationResult:
+    """Every scene's ablation; the first scene's (the paper's boulder) figures are also read directly."""
+
+    seed: int
+    voxel_m: float
+    scenes: tuple[SceneAblation, ...]
+
+    def scene(self, name: str) -> SceneAblation:
+        return next(s for s in self.scenes if s.scene == name)
+
+    @property
+    def n_points(self) -> int:
+        return self.scenes[0].n_points
+
+    @property
+    def n_common(self) -> int:
+        return self.scenes[0].n_common
+
+    @property
+    def scans(self) -> tuple[ModeScan, ...]:
+        return self.scenes[0].scans
+
+    @property
+    def comparisons(self) -> tuple[AblationComparison, ...]:
+        return self.scenes[0].comparisons
+
+    @property
+    def tilt_rad(self) -> np.ndarray:
+        return self.scenes[0].tilt_rad
+
+    @property
+    def view(self) -> Path:
+        return self.scenes[0].view
+
+    def scan(self, mode: str) -> ModeScan:
+        return self.scenes[0].scan(mode)
+
+    def comparison(self, mode: str) -> AblationComparison:
+        return self.scenes[0].comparison(mode)
+
+
 def run_ablation(
     out: Path, *, seed: int = 0, quick: bool = False, voxel_m: float | None = None, log: Callable[[str], None] = print,
-    document=None,
+    document=None, scenes: tuple[str, ...] | None = None,
 ) -> AblationResult:
-    """Scan the boulder in every planner mode (in-process, seed `seed`) into `out/<mode>/` and compare."""
+    """Scan each scene (default SCENES; quick: the boulder only) in every planner mode (in-process, seed
+    `seed`) into `out/<scene>/<mode>/` and compare."""
+    voxel = voxel_m if voxel_m is not None else (QUICK_VOXEL_M if quick else FULL_VOXEL_M)
+    names = scenes if scenes is not None else (SCENES[:1] if quick else SCENES)
+    out.mkdir(parents=True, exist_ok=True)
+    return AblationResult(seed, voxel, tuple(_run_scene(out / name, name, seed=seed, voxel=voxel, log=log,
+                                                        document=document) for name in names))
+
+
+def _run_scene(out: Path, scene: str, *, seed: int, voxel: float, log: Callable[[str], None],
+               document) -> SceneAblation:
     from prospect_flow.apps.scan import run_scan
     from prospect_flow.spectral.storage import load_mcap
 
-    voxel = voxel_m if voxel_m is not None else (QUICK_VOXEL_M if quick else FULL_VOXEL_M)
-    out.mkdir(parents=True, exist_ok=True)
     clouds, scans = {}, []
     for mode in SCANNED:
-        log(f"ablation: scanning the boulder, mode {mode}, voxel {voxel:g} m")
-        res = run_scan(out / mode, document=document, scene="boulder", mode=mode, voxel_m=voxel, seed=seed,
+        log(f"ablation: scanning the {scene}, mode {mode}, voxel {voxel:g} m")
+        res = run_scan(out / mode, document=document, scene=scene, mode=mode, voxel_m=voxel, seed=seed,
                        in_process=True, view=False, log=log)
         if not res.finished:
-            raise ProspectError(f"ablation: the {mode} scan did not finish (see {res.recording})")
+            raise ProspectError(f"ablation: the {scene} {mode} scan did not finish (see {res.recording})")
         clouds[mode] = load_mcap(res.recording)
         scans.append(res)
     base = clouds[BASELINE]
-    for mode in SCANNED[1:]:
+    for mode in COMPARED:
         if not np.array_equal(clouds[mode].points, base.points):
-            raise ProspectError(f"ablation: the {mode} scan built its cloud on other points than the {BASELINE} "
-                                "scan; the comparison needs one object cloud (same seed, same camera)")
-    truth = _truth_reflectance(base.points, base.wavelengths_nm, seed=seed)
+            raise ProspectError(f"ablation: the {scene} {mode} scan built its cloud on other points than the "
+                                f"{BASELINE} scan; the comparison needs one object cloud (same seed, same camera)")
+    truth = _truth_reflectance(base.points, base.wavelengths_nm, seed=seed, scene=scene)
     common = np.all([c.observed for c in clouds.values()], axis=0)
-    mode_scans = tuple(
-        ModeScan(mode, r.recording, r.planned, sum(n for k, n in r.reasons.items() if k.startswith("planner:")),
-                 r.done, r.skipped, r.observed_fraction, _nanmean(sam(clouds[mode].reflectance[common], truth[common])),
-                 {k.removeprefix("planner: "): n for k, n in r.reasons.items() if k.startswith("planner:")})
-        for mode, r in zip(SCANNED, scans, strict=True)
-    )
     tilt = tilt_from_vertical(base.points)
-    comparisons = tuple(_compare(mode, base.reflectance, clouds[mode].reflectance, tilt) for mode in ABLATIONS)
+    mode_scans = []
+    for mode, r in zip(SCANNED, scans, strict=True):
+        to_truth = sam(clouds[mode].reflectance[common], truth[common])
+        drops = {k.removeprefix("planner: "): n for k, n in r.reasons.items() if k.startswith("planner:")}
+        mode_scans.append(ModeScan(mode, r.recording, r.planned, sum(drops.values()), r.done, r.skipped,
+                                   r.observed_fraction, _nanmean(to_truth), drops,
+                                   _spearman(tilt[common], to_truth)))
+    comparisons = tuple(_compare(mode, base.reflectance, clouds[mode].reflectance, tilt) for mode in COMPARED)
     view = out / "ablation.rrd"
-    result = AblationResult(seed, voxel, len(base), int(common.sum()), mode_scans, comparisons, tilt, view)
-    _write_view(result, base, view)
+    result = SceneAblation(scene, len(base), int(common.sum()), tuple(mode_scans), comparisons, tilt, view)
+    _write_view(result, base, view, AblationResult(seed, voxel, (result,)))
     return result
+
+
+def _spearman(tilt: np.ndarray, values: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    ok = np.isfinite(values)
+    t, v = tilt[ok], values[ok]
+    return float(spearmanr(t, v).statistic) if v.size > 2 and np.ptp(v) > 0 and np.ptp(t) > 0 else math.nan
 
 
 def tilt_from_vertical(points: np.ndarray) -> np.ndarray:
@@ -159,7 +226,7 @@ def _compare(mode: str, reference: np.ndarray, other: np.ndarray, tilt: np.ndarr
     return AblationComparison(mode, summary, pearson, spearman, tuple(bins))
 
 
-def _truth_reflectance(points: np.ndarray, wavelengths_nm: np.ndarray, *, seed: int) -> np.ndarray:
+def _truth_reflectance(points: np.ndarray, wavelengths_nm: np.ndarray, *, seed: int, scene: str) -> np.ndarray:
     """True reflectance (N, B) of the scene surface sample nearest each cloud point (the sim's ground truth)."""
     from scipy.spatial import cKDTree
 
@@ -167,10 +234,10 @@ def _truth_reflectance(points: np.ndarray, wavelengths_nm: np.ndarray, *, seed: 
     from prospect_flow.sim.scenes import build_scene
 
     cfg = SimRigConfig()
-    scene = build_scene("boulder", n_points=cfg.n_points, seed=seed, center_m=cfg.scene_center_m,
+    built = build_scene(scene, n_points=cfg.n_points, seed=seed, center_m=cfg.scene_center_m,
                         wavelengths_nm=wavelengths_nm)
-    _, nearest = cKDTree(scene.points).query(points)
-    return scene.reflectance(nearest)
+    _, nearest = cKDTree(built.points).query(points)
+    return built.reflectance(nearest)
 
 
 def _nanmean(values: np.ndarray) -> float:
@@ -182,32 +249,36 @@ def _nanmean(values: np.ndarray) -> float:
 
 
 def format_ablation(result: AblationResult) -> str:
-    """The paper's Table I from the simulation, the paper's figures beside it, and the tilt dependence."""
-    lines = [
-        f"ablation: boulder, seed {result.seed}, viewpoint voxel {result.voxel_m:g} m, "
-        f"{result.n_points} object-cloud points",
-        f"  {'mode':<12} {'planned':>7} {'dropped':>7} {'done':>5} {'skipped':>7} {'observed':>9} "
-        f"{f'SAM to truth ({result.n_common} common points)':>36}   dropped because",
-    ]
-    for s in result.scans:
-        why = ", ".join(f"{n} {k.removeprefix('DROP_').lower().replace('_', ' ')}" for k, n in sorted(s.drops.items()))
-        lines.append(f"  {s.mode:<12} {s.planned:>7} {s.dropped:>7} {s.done:>5} {s.skipped:>7} "
-                     f"{s.observed_fraction:>9.3f} {s.truth_sam_mean:>36.4f}   {why or '-'}")
-    lines += ["", "SAM to normal matching per point (rad)    sim: mean    σ      range  points | paper: mean    σ   "
-              "range"]
-    for c in result.comparisons:
-        p, s = PAPER_SAM[c.mode], c.sam
-        lines.append(f"  {p.label:<40} {s.mean:>6.3f} {s.std:>6.3f} {s.range:>6.3f} {s.n_points:>7} | "
-                     f"{p.mean:>11.3f} {p.std:>6.3f} {p.range:>6.3f}")
-    lines += ["", "SAM vs tilt of the surface normal from vertical (Open3D normals of the object cloud); "
-              "mean SAM (points) per tilt bin"]
-    head = " ".join(f"{f'{math.degrees(b.lo_rad):.0f}-{math.degrees(b.hi_rad):.0f}°':>14}"
-                    for b in result.comparisons[0].tilt_bins)
-    lines.append(f"  {'mode':<12} {'pearson':>8} {'spearman':>9} {head}")
-    for c in result.comparisons:
-        cells = " ".join(f"{f'{b.mean_sam:.4f} ({b.n_points})':>14}" for b in c.tilt_bins)
-        lines.append(f"  {c.mode:<12} {c.tilt_pearson:>8.3f} {c.tilt_spearman:>9.3f} {cells}")
-    lines.append(f"wrote {result.view} and the scans under {result.view.parent}/<mode>/scan.mcap")
+    """Per scene: the paper's Table I from the simulation, the paper's figures beside it, the tilt dependence."""
+    lines = [f"ablation: seed {result.seed}, viewpoint voxel {result.voxel_m:g} m; SAM in rad; spearman: rank "
+             "correlation of per-point SAM with the tilt of the surface from vertical"]
+    for sc in result.scenes:
+        lines += ["", f"[{sc.scene}] {sc.n_points} object-cloud points, {sc.n_common} observed by every mode",
+                  f"  {'mode':<12} {'planned':>7} {'dropped':>7} {'done':>5} {'skipped':>7} {'observed':>9} "
+                  f"{'SAM→truth':>9} {'spearman':>8} | {'SAM→normal':>10} {'σ':>6} {'range':>6} {'points':>6} "
+                  f"{'spearman':>8}   dropped because"]
+        for s in sc.scans:
+            why = ", ".join(f"{n} {k.removeprefix('DROP_').lower().replace('_', ' ')}"
+                            for k, n in sorted(s.drops.items()))
+            c = next((c for c in sc.comparisons if c.mode == s.mode), None)
+            vs = f"{'(reference)':>10} {'':>6} {'':>6} {'':>6} {'':>8}"
+            if c is not None:
+                vs = (f"{c.sam.mean:>10.4f} {c.sam.std:>6.3f} {c.sam.range:>6.3f} {c.sam.n_points:>6} "
+                      f"{c.tilt_spearman:>8.3f}")
+            lines.append(f"  {s.mode:<12} {s.planned:>7} {s.dropped:>7} {s.done:>5} {s.skipped:>7} "
+                         f"{s.observed_fraction:>9.3f} {s.truth_sam_mean:>9.4f} {s.truth_tilt_spearman:>8.3f} | "
+                         f"{vs}   {why or '-'}")
+        head = " ".join(f"{f'{math.degrees(b.lo_rad):.0f}-{math.degrees(b.hi_rad):.0f}°':>14}"
+                        for b in sc.comparisons[0].tilt_bins)
+        lines.append(f"  SAM→normal per tilt bin: {'mode':<12} {head}")
+        for c in sc.comparisons:
+            cells = " ".join(f"{f'{b.mean_sam:.4f} ({b.n_points})':>14}" for b in c.tilt_bins)
+            lines.append(f"  {'':<25}{c.mode:<12} {cells}")
+    lines += ["", "paper (boulder, SAM to normal matching): mean    σ   range"]
+    for mode in ABLATIONS:
+        p = PAPER_SAM[mode]
+        lines.append(f"  {p.label:<40} {p.mean:>6.3f} {p.std:>6.3f} {p.range:>6.3f}")
+    lines.append("wrote " + ", ".join(str(sc.view) for sc in result.scenes) + " and the scans beside them")
     return "\n".join(lines)
 
 
@@ -226,7 +297,7 @@ def sam_colours(values: np.ndarray, *, vmax: float) -> np.ndarray:
     return rgb
 
 
-def _write_view(result: AblationResult, base, path: Path) -> None:
+def _write_view(result: SceneAblation, base, path: Path, table: AblationResult) -> None:
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -234,7 +305,7 @@ def _write_view(result: AblationResult, base, path: Path) -> None:
 
     views = [rrb.Spatial3DView(origin="/world", contents=["/world/normal/**"], name="normal matching (spectra)")]
     views += [rrb.Spatial3DView(origin="/world", contents=[f"/world/{m}/**"], name=f"SAM: {m} vs normal")
-              for m in ABLATIONS]
+              for m in COMPARED]
     blueprint = rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*views), rrb.TextDocumentView(origin="/table"),
                                            row_shares=[4, 1]), collapse_panels=True)
     rec = rr.RecordingStream("prospect_flow_ablation")
@@ -250,7 +321,8 @@ def _write_view(result: AblationResult, base, path: Path) -> None:
         tips, axes = _plan_arrows(s.recording)
         if tips.size:
             rec.log(f"/world/{s.mode}/viewpoints", rr.Arrows3D(origins=tips, vectors=axes), static=True)
-    text = format_ablation(result) + f"\n\ncolour: SAM 0 (dark blue) .. {vmax:.4f} rad (yellow); grey: not compared"
+    text = format_ablation(table)
+    text += f"\n\ncolour: SAM 0 (dark blue) .. {vmax:.4f} rad (yellow); grey: not compared"
     rec.log("/table", rr.TextDocument(f"```\n{text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
     rec.flush()
     rec.disconnect()

@@ -47,7 +47,7 @@ class AlignmentCase:
     target_fraction: float  # share of collected power from the target patch
     neighbour_fraction: float  # from the other ColorChecker patches
     frame_fraction: float  # from the chart's frame (gaps between patches, border)
-    footprint_points: int  # scene samples in the footprint
+    footprint_points: int  # scene samples in the footprint (the integrated elements × the samples each stands for)
     footprint_radius_m: float  # power-weighted RMS distance of the footprint from its centroid
 
 
@@ -149,7 +149,7 @@ def run_alignment(
                 target_fraction=float(shares[target]),
                 neighbour_fraction=float(shares[others].sum()),
                 frame_fraction=float(shares[frame]),
-                footprint_points=int(fp.indices.size),
+                footprint_points=round(fp.indices.size * fp.stride),
                 footprint_radius_m=_footprint_radius(scene.points[fp.indices], fp.weights),
             ))
         result_cases = tuple(cases)
