@@ -68,6 +68,10 @@ class EmulatedRig:
         from prospect_flow.rig.config import sim_world
 
         self.sim = sim_world(rig, seed=seed, clock=ManualClock(time.time_ns()))  # the world on the wall clock
+        # the contact check's first look at the scene (its mesh, every body measured: ~0.2 s) is taken
+        # now, not inside the first goal write, whose status packet may wait a few ms only
+        world = self.sim.world
+        world.sweep().check(world.tool_pose(), world.platform_pose(), world.servo_angles())
         self._lock = threading.RLock()
         self._log: IO[str] | None = None
         self._closers: list[Callable[[], None]] = []
