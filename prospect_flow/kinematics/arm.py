@@ -392,23 +392,16 @@ class ArmModel:
 
         The flange's placeholder box (``ee_link``, 1 cm) is left out: the end effector's own bodies
         (kinematics.collision) stand there."""
-        if self._hulls is None:
-            raise ConfigError("arm.collision: model loaded without collision meshes; use ArmModel.ur3(collision=True)")
         qv = np.asarray(q, dtype=float)
-        if qv.shape != (self.nq,) or not np.all(np.isfinite(qv)):
+        if qv.shape != (self.nq,):
             raise KinematicsError(f"joint vector must be {self.nq} finite numbers (rad), got {qv.tolist()}")
-        pin.updateGeometryPlacements(self._model, self._data, self._geom, self._geom_data, qv)
-        out = []
-        for (name, shape, joint), placement in zip(self._hulls, self._geom_data.oMg, strict=True):
-            if shape is not None:
-                # joints 0 and 1: the base and the shoulder, on the table; any other link meets it
-                # copies: pinocchio's placements are views into its data, overwritten at the next q
-                out.append(ArmLink(f"arm {name}", shape, np.array(placement.rotation), np.array(placement.translation),
-                                   joint > 1))
-        return out
+        batch = self.links_many(qv[None])
+        return [ArmLink(name, shape, rot, centre, table) for name, shape, table, rot, centre in
+                zip(batch.names, batch.shapes, batch.meets_table, batch.rotations[0], batch.centres[0], strict=True)]
 
     def links_many(self, qs: ArrayLike) -> ArmLinks:
-        """:meth:`links` at joint vectors qs (n, 6) rad, as arrays."""
+        """:meth:`links` at joint vectors qs (n, 6) rad, as arrays (joints 0 and 1, the base and the
+        shoulder, stand on the table: every other link meets it)."""
         if self._hulls is None:
             raise ConfigError("arm.collision: model loaded without collision meshes; use ArmModel.ur3(collision=True)")
         q = np.asarray(qs, dtype=float).reshape(-1, self.nq)
@@ -419,7 +412,7 @@ class ArmModel:
         placements = self._geom_data.oMg
         for i, qi in enumerate(q):
             pin.updateGeometryPlacements(self._model, self._data, self._geom, self._geom_data, qi)
-            for j, k in enumerate(kept):
+            for j, k in enumerate(kept):  # copied: pinocchio's placements are views, overwritten at the next q
                 m = placements[k]
                 rot[i, j], centre[i, j] = m.rotation, m.translation
         names = tuple(f"arm {self._hulls[k][0]}" for k in kept)
