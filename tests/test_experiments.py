@@ -8,7 +8,8 @@ import pytest
 from prospect_flow.apps import experiments
 from prospect_flow.apps.experiments import run_ablation, run_alignment, run_kinematics
 from prospect_flow.apps.experiments.ablation import ABLATIONS, sam_colours
-from prospect_flow.errors import ConfigError
+from prospect_flow.apps.experiments.matched import placement
+from prospect_flow.errors import ConfigError, ProspectError
 from prospect_flow.kinematics.stewart import StewartGeometry
 
 
@@ -40,6 +41,36 @@ def test_ablation_compares_each_ablation_with_normal_matching_point_by_point(abl
     tilt = ablation.tilt_rad
     assert tilt.shape == (ablation.n_points,) and np.all((tilt >= 0) & (tilt <= math.pi / 2 + 1e-12))
     assert np.ptp(tilt) > math.radians(60)  # a boulder: flat top to steep flanks
+
+
+def test_matched_placements_show_what_normal_matching_is_for(ablation):
+    """Physics, not expected numbers: where every mode stands at the same points, the normal-matched probe
+    is closest to the truth, and the ablations drift from it as the surface tilts (paper §VI)."""
+    placed = ablation.scenes[0].matched
+    assert placed is not None and placed.scene == "boulder"
+    assert placed.n_common >= 0.8 * placed.targets.shape[0]
+    assert np.ptp(placed.tilt_rad) > math.radians(45)  # stratified from level to steep
+    normal = placed.mode("normal")
+    for mode in ABLATIONS:
+        m = placed.mode(mode)
+        assert m.sam_truth_mean > normal.sam_truth_mean
+        assert m.normal_spearman > 0.3  # SAM to normal matching grows with the tilt
+        ok = np.isfinite(m.per_target_normal)
+        assert ok.sum() == placed.n_common and np.all(m.per_target_normal[ok] >= 0)
+    assert math.isnan(normal.sam_normal_mean)
+
+
+def test_matched_placement_geometry():
+    n = np.array([0.6, 0.0, 0.8])
+    p = np.array([0.1, 0.2, 0.3])
+    tip, axis = placement("normal", p, n, 0.03)
+    assert np.allclose(tip, p + 0.03 * n) and np.allclose(axis, -n)
+    tip, axis = placement("three-axis", p, n, 0.03)
+    assert np.allclose(tip, p + [0, 0, 0.03]) and np.allclose(axis, [0, 0, -1])
+    tip, axis = placement("no-rotation", p, n, 0.03)
+    assert np.allclose(tip, p + 0.03 * n) and np.allclose(axis, [0, 0, -1])
+    with pytest.raises(ProspectError, match="unknown mode 'sideways'"):
+        placement("sideways", p, n, 0.03)
 
 
 def test_ablation_view_holds_the_clouds_coloured_by_sam(ablation):

@@ -11,6 +11,10 @@ the sim's true reflectance over the points all modes observed.
 Tilt of a point = angle between its surface normal and vertical, from normals estimated with Open3D
 on the scan's object cloud (the 4D cloud's points; radius 1 cm, 30 neighbours). The sign of an
 estimated normal is arbitrary, so the tilt is arccos|n_z| in [0, π/2].
+
+With the probe held vertical the safety checks drop the tilted viewpoints, so the scans compare the
+modes on near-level surface only; beside them (`matched`) every mode's placement is measured at the
+same tilt-stratified points with the safety checks aside, the optics alone (matched.py).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from prospect_flow import topics
+from prospect_flow.apps.experiments.matched import MatchedScene, format_matched, run_matched
 from prospect_flow.apps.experiments.paper import PAPER_SAM
 from prospect_flow.errors import ProspectError
 from prospect_flow.spectral.sam import SamSummary, compare_clouds, sam
@@ -91,6 +96,7 @@ class SceneAblation:
     comparisons: tuple[AblationComparison, ...]
     tilt_rad: np.ndarray  # (N,) tilt from vertical of each cloud point
     view: Path  # Rerun view: the clouds coloured by SAM
+    matched: MatchedScene | None = None  # every mode's placement at the same points, optics alone (matched.py)
 
     def scan(self, mode: str) -> ModeScan:
         return next(s for s in self.scans if s.mode == mode)
@@ -143,19 +149,21 @@ class AblationResult:
 
 def run_ablation(
     out: Path, *, seed: int = 0, quick: bool = False, voxel_m: float | None = None, log: Callable[[str], None] = print,
-    document=None, scenes: tuple[str, ...] | None = None,
+    document=None, scenes: tuple[str, ...] | None = None, matched: bool = True,
 ) -> AblationResult:
     """Scan each scene (default SCENES; quick: the boulder only) in every planner mode (in-process, seed
-    `seed`) into `out/<scene>/<mode>/` and compare."""
+    `seed`) into `out/<scene>/<mode>/` and compare; `matched`: also every mode's placement at the same
+    tilt-stratified points with the safety checks aside (matched.py), the optics alone."""
     voxel = voxel_m if voxel_m is not None else (QUICK_VOXEL_M if quick else FULL_VOXEL_M)
     names = scenes if scenes is not None else (SCENES[:1] if quick else SCENES)
     out.mkdir(parents=True, exist_ok=True)
     return AblationResult(seed, voxel, tuple(_run_scene(out / name, name, seed=seed, voxel=voxel, log=log,
-                                                        document=document) for name in names))
+                                                        document=document, matched=matched, quick=quick)
+                                             for name in names))
 
 
 def _run_scene(out: Path, scene: str, *, seed: int, voxel: float, log: Callable[[str], None],
-               document) -> SceneAblation:
+               document, matched: bool, quick: bool) -> SceneAblation:
     from prospect_flow.apps.scan import run_scan
     from prospect_flow.spectral.storage import load_mcap
 
@@ -185,7 +193,11 @@ def _run_scene(out: Path, scene: str, *, seed: int, voxel: float, log: Callable[
                                    _spearman(tilt[common], to_truth)))
     comparisons = tuple(_compare(mode, base.reflectance, clouds[mode].reflectance, tilt) for mode in COMPARED)
     view = out / "ablation.rrd"
-    result = SceneAblation(scene, len(base), int(common.sum()), tuple(mode_scans), comparisons, tilt, view)
+    placed = None
+    if matched:
+        log(f"ablation: every mode's placement at the same points of the {scene} (optics alone)")
+        placed = run_matched(scene, seed=seed, quick=quick, document=document)
+    result = SceneAblation(scene, len(base), int(common.sum()), tuple(mode_scans), comparisons, tilt, view, placed)
     _write_view(result, base, view, AblationResult(seed, voxel, (result,)))
     return result
 
@@ -274,6 +286,9 @@ def format_ablation(result: AblationResult) -> str:
         for c in sc.comparisons:
             cells = " ".join(f"{f'{b.mean_sam:.4f} ({b.n_points})':>14}" for b in c.tilt_bins)
             lines.append(f"  {'':<25}{c.mode:<12} {cells}")
+    placed = tuple(sc.matched for sc in result.scenes if sc.matched is not None)
+    if placed:
+        lines += ["", format_matched(placed)]
     lines += ["", "paper (boulder, SAM to normal matching): mean    σ   range"]
     for mode in ABLATIONS:
         p = PAPER_SAM[mode]

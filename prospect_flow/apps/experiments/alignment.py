@@ -1,9 +1,8 @@
 """Probe alignment over a ColorChecker patch (paper §V-B, Fig. 7): nominal vs lifted vs tilted probe.
 
-The simulated rig's devices are driven directly: the platform is commanded to neutral through IK and
-the servos (so it carries their dead-band and backlash), the arm places the probe from the platform's
-true pose, the lamps warm up, dark (capped fiber) and white (Spectralon at the nominal distance)
-references are the median of 10 captures, and each case is one calibrated capture. The footprint's
+The simulated rig's devices are driven directly (experiments.bench: platform at neutral through the
+servos, warm lamps, dark and white references), the arm places the probe from the platform's true
+pose, and each case is one calibrated capture. The footprint's
 material shares are the sim's ground truth (collected power per endmember).
 
 Cases (paper): the probe 3 cm along the patch normal looking at its centre; the same orientation
@@ -75,17 +74,10 @@ def run_alignment(
     """Nominal, repeat, +12 mm lift and 11°/17° tilts over checker patch `patch`; a Rerun view in `out`."""
     from dataclasses import replace
 
-    from prospect_flow.kinematics.stewart import goal_ticks, inverse_kinematics, neutral_pose
+    from prospect_flow.apps.experiments.bench import probe_bench
     from prospect_flow.rig.config import sim_world
     from prospect_flow.rig.document import default_document
     from prospect_flow.sim.spectra import COLORCHECKER_NAMES
-    from prospect_flow.spectral.calibration import (
-        DEFAULT_CAPTURES,
-        RawSpectrum,
-        ReferenceKind,
-        calibrate,
-        make_reference,
-    )
 
     rig_config = (document if document is not None else default_document()).rig  # [sim] and [stewart]
     sim = replace(rig_config.sim, scene="checker", **({"n_points": QUICK_POINTS} if quick else {}))
@@ -100,24 +92,7 @@ def run_alignment(
         target = scene.endmember_names.index(patch)
         others = [scene.endmember_names.index(n) for n in COLORCHECKER_NAMES if n != patch]
         frame = scene.endmember_names.index("frame")
-
-        # platform to neutral through IK and the servos: the true pose carries the servo errors
-        t, r = neutral_pose(rig.geometry)
-        rig.servos.write_goal_ticks(goal_ticks(inverse_kinematics(t, r, rig.geometry), rig.geometry))
-        rig.wait_until_settled()
-        rig.tof_lamp.set_lamps(True)
-        rig.wait(int(sim.lamps.warmup_s * 10 * 1e9))  # 10 filament time constants: fully warm
-
-        def raw(counts: np.ndarray) -> RawSpectrum:
-            return RawSpectrum(counts, spec.wavelengths_nm, spec.integration_time_us, time_ns=rig.clock.now_ns(),
-                               max_count=int(spec.max_count))
-
-        refs = {}
-        for kind, cover in ((ReferenceKind.DARK, "dark"), (ReferenceKind.WHITE, "white")):
-            rig.place_reference(cover)
-            captures = [raw(c) for c in spec.capture(DEFAULT_CAPTURES)]
-            refs[kind] = make_reference(captures, kind=kind)
-        rig.place_reference(None)
+        bench = probe_bench(rig)  # the platform at neutral through the servos: its true pose carries their errors
 
         nominal_tip = centre + SCAN_DISTANCE_M * normal
         placements = [("nominal", nominal_tip, -normal), ("nominal (repeat)", nominal_tip, -normal),
@@ -133,19 +108,19 @@ def run_alignment(
         cases, footprints = [], []
         for label, tip, axis in placements:
             rig.arm.move_tool(*rig.tool_pose_for_probe(tip, axis, platform=rig.platform_pose()))
-            sample = calibrate(raw(spec.capture(1)[0]), refs[ReferenceKind.DARK], refs[ReferenceKind.WHITE])
+            reflectance = bench.calibrated()
             fp = spec.last_footprint
             shares = fp.material_fractions(scene)
             true_tip, true_axis = rig.probe()
-            nominal = cases[0].reflectance if cases else sample.reflectance
+            nominal = cases[0].reflectance if cases else reflectance
             footprints.append(fp)
             cases.append(AlignmentCase(
                 label=label, tip=true_tip, axis=true_axis,
                 distance_m=float((true_tip - centre) @ normal),
                 tilt_rad=float(np.arccos(np.clip(-true_axis @ normal, -1.0, 1.0))),
-                reflectance=sample.reflectance,
-                sam_to_nominal=float(sam(nominal, sample.reflectance)),
-                sam_to_truth=float(sam(sample.reflectance, truth)),
+                reflectance=reflectance,
+                sam_to_nominal=float(sam(nominal, reflectance)),
+                sam_to_truth=float(sam(reflectance, truth)),
                 target_fraction=float(shares[target]),
                 neighbour_fraction=float(shares[others].sum()),
                 frame_fraction=float(shares[frame]),
