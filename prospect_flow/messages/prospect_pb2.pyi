@@ -76,6 +76,8 @@ class SkipReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SKIP_OPERATOR_ABORT: _ClassVar[SkipReason]
     SKIP_PLAN_FAILED: _ClassVar[SkipReason]
     SKIP_CONTACT: _ClassVar[SkipReason]
+    SKIP_ESTOP: _ClassVar[SkipReason]
+    SKIP_RECORDER: _ClassVar[SkipReason]
 
 class Correction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -143,6 +145,8 @@ SKIP_DEVICE_LOST: SkipReason
 SKIP_OPERATOR_ABORT: SkipReason
 SKIP_PLAN_FAILED: SkipReason
 SKIP_CONTACT: SkipReason
+SKIP_ESTOP: SkipReason
+SKIP_RECORDER: SkipReason
 CORRECTION_NONE: Correction
 CORRECTION_APPLIED: Correction
 CORRECTION_NO_SURFACE: Correction
@@ -607,7 +611,7 @@ class NodeInfo(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., name: _Optional[str] = ..., seed: _Optional[int] = ..., params: _Optional[_Mapping[str, str]] = ..., inputs: _Optional[_Iterable[str]] = ..., outputs: _Optional[_Iterable[str]] = ..., host: _Optional[str] = ..., pid: _Optional[int] = ...) -> None: ...
 
 class Health(_message.Message):
-    __slots__ = ("header", "source", "received", "processed", "dropped", "decode_errors", "handler_errors", "queue_depth", "topic_counts", "source_counts", "gaps")
+    __slots__ = ("header", "source", "received", "processed", "dropped", "decode_errors", "handler_errors", "queue_depth", "topic_counts", "source_counts", "gaps", "quarantined", "disk_free_bytes", "error", "segment", "refused")
     class TopicCountsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -633,6 +637,11 @@ class Health(_message.Message):
     TOPIC_COUNTS_FIELD_NUMBER: _ClassVar[int]
     SOURCE_COUNTS_FIELD_NUMBER: _ClassVar[int]
     GAPS_FIELD_NUMBER: _ClassVar[int]
+    QUARANTINED_FIELD_NUMBER: _ClassVar[int]
+    DISK_FREE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    SEGMENT_FIELD_NUMBER: _ClassVar[int]
+    REFUSED_FIELD_NUMBER: _ClassVar[int]
     header: Header
     source: str
     received: int
@@ -644,4 +653,9 @@ class Health(_message.Message):
     topic_counts: _containers.ScalarMap[str, int]
     source_counts: _containers.ScalarMap[str, int]
     gaps: int
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., source: _Optional[str] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., decode_errors: _Optional[int] = ..., handler_errors: _Optional[int] = ..., queue_depth: _Optional[int] = ..., topic_counts: _Optional[_Mapping[str, int]] = ..., source_counts: _Optional[_Mapping[str, int]] = ..., gaps: _Optional[int] = ...) -> None: ...
+    quarantined: int
+    disk_free_bytes: int
+    error: str
+    segment: str
+    refused: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., source: _Optional[str] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., decode_errors: _Optional[int] = ..., handler_errors: _Optional[int] = ..., queue_depth: _Optional[int] = ..., topic_counts: _Optional[_Mapping[str, int]] = ..., source_counts: _Optional[_Mapping[str, int]] = ..., gaps: _Optional[int] = ..., quarantined: _Optional[int] = ..., disk_free_bytes: _Optional[int] = ..., error: _Optional[str] = ..., segment: _Optional[str] = ..., refused: _Optional[int] = ...) -> None: ...
