@@ -13,6 +13,18 @@ A contact (prospect/safety/contact: a motion touched the scene and stopped short
 (``on_contact = "abort"``, the default: a lab's sample is irreplaceable) without moving the platform
 to its safe pose (moving while touching the rock could push into it), or fails the viewpoint it
 happened at with SKIP_CONTACT (``on_contact = "skip"``).
+
+An e-stop engaged during the scan ends it: SCAN_ABORTED with SKIP_ESTOP, lamps off, nothing moved
+(the actuator nodes refuse motion while it is engaged).
+
+The recorder is the scan's lifeline: a viewpoint is acquired only while the recorder writes. Its
+Health says what it wrote to disk (`processed`), why it stopped (`error`) and the free space on its
+disk (`disk_free_bytes`); its silence is noticed from the other nodes' heartbeats. When it is silent,
+stalled (receiving, writing nothing), failing or below ``min_free_mb`` of free disk, the scan pauses —
+SCAN_WAITING (node "recorder", SKIP_RECORDER), lamps off, the platform to its safe pose — and the
+viewpoint is retried once a recorder writes again (a restarted recorder writes a new file segment);
+after ``resume_timeout`` heartbeats without one the scan is aborted with SKIP_RECORDER. With no
+node heartbeats (an in-process scan) nothing could restart the recorder: the scan is aborted at once.
 """
 
 from __future__ import annotations
@@ -39,6 +51,7 @@ from prospect_flow.runtime.node import Node
 KINEMATICS_ERRORS = topics.NODE_ERROR.key_for("kinematics")
 PLANNER_ERRORS = topics.NODE_ERROR.key_for("planner")
 ON_CONTACT = ("abort", "skip")
+BEAT_NS = 900_000_000  # node heartbeats are 1 s apart (runtime.supervisor.HEARTBEAT_S) on their own clock
 _DURING = {pb.MOTION_ARM: "an arm motion", pb.MOTION_PLATFORM: "a platform motion"}
 
 
@@ -65,10 +78,19 @@ class Params:
     resume_timeout: int = 60  # heartbeats to wait for a device node that stopped answering to come back
     plan_timeout: int = 120  # heartbeats to wait for the camera frame and the plan
     on_contact: str = "abort"  # a contact during the scan: "abort" it (lamps off, nothing moves) | "skip" the viewpoint
+    # the recorder's lifeline: pause below this much free space on the recording's disk (MiB)
+    min_free_mb: float = 256.0
+    recorder_silent: int = 3  # heartbeats of another node without one from the recorder: it is gone
+    recorder_stalled: int = 3  # recorder heartbeats receiving but writing nothing: it is stuck
 
     def __post_init__(self) -> None:
         if self.on_contact not in ON_CONTACT:
             raise ConfigError(f"on_contact: expected 'abort' or 'skip', got {self.on_contact!r}")
+        if not self.min_free_mb >= 0:
+            raise ConfigError(f"min_free_mb: must be >= 0 MiB, got {self.min_free_mb}")
+        for name in ("recorder_silent", "recorder_stalled", "heartbeat_timeout", "resume_timeout", "plan_timeout"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be >= 1 heartbeat, got {getattr(self, name)}")
 
 
 class StepFailed(Exception):
@@ -91,6 +113,73 @@ class _Abort(StepFailed):
     """The scan cannot go on: lamps off, SCAN_ABORTED."""
 
 
+class RecorderLost(StepFailed):
+    """The recorder stopped writing while a viewpoint was being acquired: pause, then retry it."""
+
+    def __init__(self, why: str) -> None:
+        super().__init__(pb.SKIP_RECORDER, why)
+        self.why = why
+
+
+class RecorderWatch:
+    """Whether the recorder writes, from its Health (on disk: `processed`; `error`; `disk_free_bytes`) and,
+    when it falls silent, from the other nodes' heartbeats (each node process beats at 1 Hz, wall clock)."""
+
+    def __init__(self, *, silent_after: int, stalled_after: int, min_free_bytes: int) -> None:
+        self.silent_after, self.stalled_after, self.min_free_bytes = silent_after, stalled_after, min_free_bytes
+        self.last: pb.Health | None = None
+        self.others: Counter[str] = Counter()  # node -> its heartbeats since the recorder's last
+        self.live = False  # other nodes heartbeat: a live scan, where a recorder can be restarted
+        self.stalled = 0  # recorder heartbeats in a row that received but wrote nothing
+        self._stamps: dict[str, int] = {}  # node -> stamp of its last counted heartbeat (its own clock)
+
+    def on_health(self, health: pb.Health) -> bool:
+        """Note a Health; True when it counts as a heartbeat (beats a busy node's worker released together,
+        stamped within 0.9 s of each other by that node's clock, count once)."""
+        if health.source != "recorder":
+            self.live = True
+            last = self._stamps.get(health.source)
+            if last is not None and health.header.stamp_ns - last < BEAT_NS:
+                return False
+            self._stamps[health.source] = health.header.stamp_ns
+            self.others[health.source] += 1
+            return True
+        last = self.last
+        if last is not None and health.segment == last.segment and health.processed == last.processed \
+                and health.received > last.received:
+            self.stalled += 1
+        else:
+            self.stalled = 0
+        self.last = health
+        self.others.clear()
+        return True
+
+    def silent(self) -> bool:
+        return bool(self.others) and max(self.others.values()) >= self.silent_after
+
+    def stand_in(self) -> str:
+        """The node whose heartbeats tick the watchdog while the recorder is silent."""
+        most = max(self.others.values())
+        return min(n for n, c in self.others.items() if c == most)
+
+    def trouble(self) -> str:
+        """Why the recorder is not writing, or "" while it writes."""
+        if self.silent():
+            node = self.stand_in()
+            return f"the recorder is silent ({self.others[node]} heartbeats of {node} without one from it)"
+        h = self.last
+        if h is None:
+            return ""
+        if h.error:
+            return f"the recorder stopped writing: {h.error}"
+        if 0 < h.disk_free_bytes < self.min_free_bytes:
+            return (f"{h.disk_free_bytes / 2**20:.0f} MiB free on the recording's disk, below the "
+                    f"{self.min_free_bytes / 2**20:.0f} MiB margin")
+        if self.stalled >= self.stalled_after:
+            return f"the recorder wrote nothing for {self.stalled} heartbeats while receiving"
+        return ""
+
+
 @dataclass
 class Step:
     """Publish `outputs`, then wait until `accept` has taken `count` replies (or none to wait for)."""
@@ -102,14 +191,16 @@ class Step:
     replies: list = field(default_factory=list)
     heartbeats: int | None = None  # watchdog budget in recorder heartbeats (None: Params.heartbeat_timeout)
     depends_on: tuple[str, ...] = ()  # topics whose publishers must be alive for the reply to come
+    for_recorder: bool = False  # waits for the recorder: its trouble does not fail the step
 
 
 class Watchdog:
     """Who is alive, counted in recorder heartbeats (1 Hz, wall clock): a device node that died is
     noticed although sim time stops with it, and named from the outputs its NodeInfo declares."""
 
-    def __init__(self, timeout: int) -> None:
+    def __init__(self, timeout: int, recorder: RecorderWatch) -> None:
         self.timeout = timeout
+        self.recorder = recorder
         self.recorder_beats = 0
         self.step_beats = 0  # recorder heartbeats since the current step began
         self.step_beat0 = 0
@@ -126,9 +217,12 @@ class Watchdog:
             self.restarted[info.name] = self.recorder_beats
 
     def on_health(self, health: pb.Health) -> bool:
-        """Note a heartbeat; True when it is the recorder's (the watchdog's tick)."""
+        """Note a heartbeat; True when it is the watchdog's tick: the recorder's, or while the recorder is
+        silent its stand-in's (so a wait for the recorder still times out)."""
         self.last_seen[health.source] = self.recorder_beats
-        if health.source != "recorder":
+        beat = self.recorder.on_health(health)
+        if health.source != "recorder" and not (beat and self.recorder.silent()
+                                                and health.source == self.recorder.stand_in()):
             return False
         self.recorder_beats += 1
         self.step_beats += 1
@@ -152,7 +246,7 @@ class Sequencer(Node):
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,
         KINEMATICS_ERRORS, PLANNER_ERRORS, topics.HEALTH.key, topics.NODE_INFO.key, topics.OCCUPANCY.key,
-        topics.CONTACT.key,
+        topics.CONTACT.key, topics.ESTOP.key,
     )
     outputs = (
         topics.SCAN_PROGRESS.key, topics.ARM_COMMAND.key, topics.STEWART_TARGET.key, topics.LAMP_COMMAND.key,
@@ -169,7 +263,10 @@ class Sequencer(Node):
         self.step: Step | None = None
         self.deadline_ns = 0
         self.ended = False
-        self.watchdog = Watchdog(self.params.heartbeat_timeout)
+        p = self.params
+        recorder = RecorderWatch(silent_after=p.recorder_silent, stalled_after=p.recorder_stalled,
+                                 min_free_bytes=int(p.min_free_mb * 2**20))
+        self.watchdog = Watchdog(p.heartbeat_timeout, recorder)
         self.next_id = 0
         self.summary: dict[str, int] = {"planned": 0, "done": 0, "skipped": 0}
         self.occupancy = None  # the planner's (prospect/plan/occupancy): a correction is checked against it
@@ -193,14 +290,23 @@ class Sequencer(Node):
             return []
         if topic == topics.CONTACT.key:
             return self._on_contact(msg)
+        if topic == topics.ESTOP.key:
+            if msg.engaged and self.script is not None and not self.ended:
+                return self._throw(_Abort(pb.SKIP_ESTOP, f"stopped by e-stop: {msg.reason or 'no reason given'}"))
+            return []
         if topic == topics.OCCUPANCY.key:  # what a normal correction must keep clear of
             self.occupancy, self.clearance_m = ObjectOccupancy.from_message(msg), msg.clearance_m
             return []
         expired = None
         if topics.intersects(topics.HEALTH.key, topic):
+            was = self.watchdog.recorder.trouble()
             if self.watchdog.on_health(msg):
                 budget = self.step.heartbeats if self.step and self.step.heartbeats else self.params.heartbeat_timeout
                 expired = self.step is not None and self.watchdog.step_beats >= budget
+            trouble = self.watchdog.recorder.trouble()
+            if trouble and not was and self.viewpoint is not None and self.step is not None \
+                    and not self.step.for_recorder:
+                return self._throw(RecorderLost(trouble))  # mid-viewpoint: pause, then acquire it again
         if self.step is None:
             return []
         if self.step.accept is not None and self.step.accept(topic, msg):
@@ -346,6 +452,9 @@ class Sequencer(Node):
         p = self.params
         try:
             yield Step([self._progress(pb.SCAN_STARTED)])
+            trouble = self.watchdog.recorder.trouble()
+            if trouble:
+                raise _Abort(pb.SKIP_RECORDER, f"not scanning: {trouble}")
             yield Step([self._progress(pb.SCAN_REFERENCES)])
             header = self._header()
             yield self._lamps(False, header)
@@ -373,9 +482,10 @@ class Sequencer(Node):
             yield self._lamps(False, self._header())
             yield Step([self._progress(pb.SCAN_FINISHED)])
         except StepFailed as e:
-            node = e.node if isinstance(e, DeviceLost) else ""
+            node = e.node if isinstance(e, DeviceLost) else "recorder" if e.reason == pb.SKIP_RECORDER else ""
             aborted = [self._progress(pb.SCAN_ABORTED, skip=e.reason, node=node, detail=str(e))]
-            if e.reason != pb.SKIP_CONTACT:  # after a contact nothing moves: it could push into the rock
+            # after a contact nothing moves (it could push into the rock); under an e-stop nothing may
+            if e.reason not in (pb.SKIP_CONTACT, pb.SKIP_ESTOP):
                 aborted.append(self._safe_pose())
             yield Step(aborted)
             yield self._lamps(False, self._header())
@@ -385,10 +495,17 @@ class Sequencer(Node):
         for it to come back and retry once (a node that does not come back ends the scan)."""
         self.viewpoint = vp.index
         try:
+            trouble = self.watchdog.recorder.trouble()
+            if trouble:  # nothing is acquired that would not be recorded
+                yield from self._wait_for_recorder(vp.index, trouble)
             for attempt in (1, 2):
                 try:
                     yield from self._viewpoint(vp)
                     return
+                except RecorderLost as e:
+                    if attempt == 2:
+                        raise _Abort(pb.SKIP_RECORDER, f"{e.why} (again, at viewpoint {vp.index})") from None
+                    yield from self._wait_for_recorder(vp.index, e.why)
                 except DeviceLost as e:
                     if attempt == 2:
                         raise
@@ -428,6 +545,31 @@ class Sequencer(Node):
             raise DeviceLost(node, f"{node} to come back", str(e)) from None  # it did not: the scan ends
         yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=viewpoint, node=node,
                                    detail=f"{node} is back: retrying viewpoint {viewpoint}")])
+
+    def _wait_for_recorder(self, viewpoint: int, why: str) -> Generator[Step, list, None]:
+        """Lamps off and the platform to its safe pose (sent, not awaited), then wait for a recorder that
+        writes; none within `resume_timeout` heartbeats (or none can come: an in-process scan) aborts."""
+        if not self.watchdog.recorder.live:
+            raise _Abort(pb.SKIP_RECORDER, f"{why}; an in-process scan cannot restart its recorder")
+        cmd = pb.LampCommand(command_id=self._id(), on=False)
+        cmd.header.CopyFrom(self._header(viewpoint))
+        timeout = self.params.resume_timeout
+        waiting = self._progress(pb.SCAN_WAITING, viewpoint=viewpoint, skip=pb.SKIP_RECORDER, node="recorder",
+                                 detail=f"{why}: lamps off, safe pose, waiting up to {timeout} heartbeats for a "
+                                        "recorder that writes")
+        recorder = topics.HEALTH.key_for("recorder")
+        try:
+            yield Step([waiting, (topics.LAMP_COMMAND.key, cmd), self._safe_pose()],
+                       lambda t, m: t == recorder and not self.watchdog.recorder.trouble(),
+                       what="a recorder that writes", heartbeats=timeout, for_recorder=True)
+        except StepFailed as e:
+            if isinstance(e, _Abort):
+                raise
+            raise _Abort(pb.SKIP_RECORDER, f"{why}; no recorder wrote again within {timeout} heartbeats") from None
+        last = self.watchdog.recorder.last
+        segment = f" to {last.segment}" if last is not None and last.segment else ""
+        yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=viewpoint, node="recorder",
+                                   detail=f"the recorder writes again{segment}: acquiring viewpoint {viewpoint}")])
 
     def _viewpoint(self, vp: pb.Viewpoint) -> Generator[Step, list, None]:
         p = self.params

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -86,11 +87,15 @@ class Dispatcher:
 
     def _run(self) -> None:
         queue = self._queue
+        idle_ns = int(self._idle_s * 1e9)
+        next_idle = time.monotonic_ns() + idle_ns
         while True:
             while queue:
                 handler, item = queue.popleft()
                 if self._guarded(handler, item) and handler is not _call:
                     self.processed += 1
+                if time.monotonic_ns() >= next_idle:  # a steady stream never empties the queue for long
+                    break
             if self._stop:
                 return
             self._sleeping = True
@@ -98,7 +103,9 @@ class Dispatcher:
                 self._wake.wait(self._idle_s)
             self._sleeping = False
             self._wake.clear()
-            if not queue and not self._stop:
+            now = time.monotonic_ns()
+            if (not queue or now >= next_idle) and not self._stop:
+                next_idle = now + idle_ns
                 for hook in self._idle_hooks:
                     self._guarded(_call, hook)
 

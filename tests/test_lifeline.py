@@ -1,0 +1,149 @@
+"""The sequencer's side of the scan's safety nets: an e-stop ends the scan; the recorder is its lifeline
+(a viewpoint is acquired only while the recorder writes: silent, stalled, failing or short of disk, the
+scan pauses — lamps off, safe pose — and goes on when a recorder writes again)."""
+
+from __future__ import annotations
+
+import pytest
+
+from nodes.sequencer import Params, RecorderWatch
+from prospect_flow import topics
+from prospect_flow.apps import graph
+from prospect_flow.apps.scan import scan_document
+from prospect_flow.errors import ConfigError
+from prospect_flow.messages import pb
+from prospect_flow.runtime.recording.reader import RecordingReader
+
+MiB = 2**20
+
+
+def _health(source: str, at_s: float = 0.0, **fields) -> pb.Health:
+    h = pb.Health(source=source, **fields)
+    h.header.stamp_ns = int(at_s * 1e9)
+    return h
+
+
+def test_the_recorder_watch_tells_silence_stalls_failures_and_a_full_disk():
+    w = RecorderWatch(silent_after=3, stalled_after=2, min_free_bytes=256 * MiB)
+    assert w.trouble() == "" and not w.live  # nothing heard yet: no reason to stop
+    w.on_health(_health("recorder", received=10, processed=10, disk_free_bytes=10**12, segment="a.mcap"))
+    for t in (1.0, 2.0):
+        w.on_health(_health("sim", t))
+        w.on_health(_health("arm", t))
+    assert w.live and w.trouble() == ""  # two beats of each: not yet silent
+    for t in (2.1, 2.2, 2.3):  # a busy node's queued beats, released together: one beat
+        assert not w.on_health(_health("arm", t))
+    assert w.trouble() == ""
+    assert w.on_health(_health("sim", 3.0))
+    assert "the recorder is silent (3 heartbeats of sim" in w.trouble() and w.stand_in() == "sim"
+    # it beats again but writes nothing while receiving: stalled after 2 such beats
+    w.on_health(_health("recorder", received=20, processed=10, disk_free_bytes=10**12, segment="a.mcap"))
+    assert w.trouble() == ""
+    w.on_health(_health("recorder", received=30, processed=10, disk_free_bytes=10**12, segment="a.mcap"))
+    assert w.trouble() == "the recorder wrote nothing for 2 heartbeats while receiving"
+    # idle (nothing received) is not stalled; a restarted recorder (new segment) starts afresh
+    w.on_health(_health("recorder", received=30, processed=10, disk_free_bytes=10**12, segment="a.mcap"))
+    assert w.trouble() == ""
+    w.on_health(_health("recorder", received=5, processed=5, disk_free_bytes=100 * MiB, segment="a.1.mcap"))
+    assert w.trouble() == "100 MiB free on the recording's disk, below the 256 MiB margin"
+    w.on_health(_health("recorder", received=6, processed=5, error="No space left on device", segment="a.1.mcap"))
+    assert w.trouble() == "the recorder stopped writing: No space left on device"
+
+
+def test_the_lifeline_parameters_are_checked():
+    with pytest.raises(ConfigError, match="min_free_mb: must be >= 0"):
+        Params(min_free_mb=-1.0)
+    with pytest.raises(ConfigError, match="recorder_silent: must be >= 1"):
+        Params(recorder_silent=0)
+
+
+def _scan(tmp_path, on_progress=None, on_arm=None, **sequencer):
+    """An in-process boulder scan of 4 viewpoints; test hooks on progress and arm states get (msg, bus)."""
+    overrides = {"max_viewpoints": "4", **{k: str(v) for k, v in sequencer.items()}}
+    doc = scan_document(camera_scale=0.25).with_overrides({"sequencer": overrides})
+    recording = tmp_path / "scan.mcap"
+    with graph.in_process(doc, recording) as group:
+        bus = group.bus
+        if on_progress is not None:
+            bus.subscribe(topics.SCAN_PROGRESS.key, lambda env: on_progress(env.decode(), bus))
+        if on_arm is not None:
+            bus.subscribe(topics.ARM_STATE.key, lambda env: on_arm(env.decode(), bus))
+        bus.publish(topics.SCAN_COMMAND.key, pb.ScanCommand(action=pb.SCAN_START, source="test_lifeline"))
+        group.pump()
+    with RecordingReader(recording) as r:
+        return [(m.topic, m.envelope.decode()) for m in r.messages([
+            topics.SCAN_PROGRESS.key, topics.STEWART_TARGET.key, topics.ARM_COMMAND.key, topics.LAMP_STATE.key,
+            topics.ACQUISITION.key])]
+
+
+def test_an_estop_during_the_scan_stops_it_and_nothing_moves_after(tmp_path):
+    sent = []
+
+    def on_arm(state, bus):
+        if state.reached and state.header.viewpoint_index == 1 and not sent:
+            sent.append(state.header.viewpoint_index)
+            bus.publish(topics.ESTOP.key, pb.EStop(engaged=True, reason="operator pressed the button"))
+
+    log = _scan(tmp_path, on_arm=on_arm)
+    assert sent
+    progress = [m for t, m in log if t == topics.SCAN_PROGRESS.key]
+    end = progress[-1]
+    assert end.state == pb.SCAN_ABORTED and end.skip == pb.SKIP_ESTOP
+    assert end.detail == "stopped by e-stop: operator pressed the button"
+    assert not any(p.state == pb.SCAN_FINISHED for p in progress)
+    after = [(t, m) for t, m in log if m.header.stamp_ns >= end.header.stamp_ns and t != topics.SCAN_PROGRESS.key]
+    assert not any(t in (topics.STEWART_TARGET.key, topics.ARM_COMMAND.key) for t, _ in after)  # no safe pose
+    lamps = [m for t, m in log if t == topics.LAMP_STATE.key]
+    assert not lamps[-1].on
+
+
+def test_a_failing_recorder_pauses_the_scan_which_goes_on_when_one_writes_again(tmp_path):
+    """Live behaviour on the in-process bus: the test plays the other nodes' heartbeats (so the scan is
+    'live' and may wait) and the recorder's failing, then healthy, Health."""
+    events = []
+
+    def on_progress(msg, bus):
+        events.append(msg)
+        if msg.state == pb.SCAN_VIEWPOINT_DONE and msg.header.viewpoint_index == 1 and len(events) < 100:
+            bus.publish(topics.HEALTH.key_for("sim"), _health("sim"))
+            bus.publish(topics.HEALTH.key_for("recorder"), _health(
+                "recorder", received=1, processed=1, error="No space left on device", segment="scan.mcap"))
+        if msg.state == pb.SCAN_WAITING:
+            bus.publish(topics.HEALTH.key_for("recorder"), _health(
+                "recorder", received=1, processed=1, disk_free_bytes=10**12, segment="scan.1.mcap"))
+
+    log = _scan(tmp_path, on_progress=on_progress)
+    progress = [m for t, m in log if t == topics.SCAN_PROGRESS.key]
+    (waiting,) = [p for p in progress if p.state == pb.SCAN_WAITING]
+    assert waiting.node == "recorder" and waiting.skip == pb.SKIP_RECORDER
+    assert waiting.detail.startswith("the recorder stopped writing: No space left on device: lamps off, safe pose")
+    resumed = progress[progress.index(waiting) + 1]
+    assert resumed.state == pb.SCAN_ACQUIRING and resumed.node == "recorder"
+    assert "writes again to scan.1.mcap" in resumed.detail
+    # lamps off and the safe pose were sent with the pause, before anything else moved
+    at = log.index((topics.SCAN_PROGRESS.key, waiting))
+    assert log[at + 1][0] in (topics.STEWART_TARGET.key, topics.LAMP_STATE.key)
+    end = progress[-1]
+    assert end.state == pb.SCAN_FINISHED and end.done == 4 and end.skipped == 0
+    acquired = [m.header.viewpoint_index for t, m in log if t == topics.ACQUISITION.key]
+    assert len(acquired) == 4 and len(set(acquired)) == 4  # the paused viewpoint acquired once, after the pause
+
+
+def test_an_in_process_scan_short_of_disk_aborts_at_once(tmp_path):
+    """No other node heartbeats in-process: nothing could restart the recorder, so the scan stops."""
+    sent = []
+
+    def on_progress(msg, bus):
+        if msg.state == pb.SCAN_ACQUIRING and not sent:
+            sent.append(1)
+            bus.publish(topics.HEALTH.key_for("recorder"), _health(
+                "recorder", received=1, processed=1, disk_free_bytes=10 * MiB, segment="scan.mcap"))
+
+    log = _scan(tmp_path, on_progress=on_progress)
+    progress = [m for t, m in log if t == topics.SCAN_PROGRESS.key]
+    end = progress[-1]
+    assert end.state == pb.SCAN_ABORTED and end.skip == pb.SKIP_RECORDER and end.node == "recorder"
+    assert end.detail == ("10 MiB free on the recording's disk, below the 256 MiB margin; an in-process scan "
+                          "cannot restart its recorder")
+    assert not [m for t, m in log if t == topics.ACQUISITION.key]
+    assert not [m for t, m in log if t == topics.LAMP_STATE.key][-1].on
