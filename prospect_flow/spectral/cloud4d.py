@@ -26,6 +26,7 @@ __all__ = [
 
 _NPZ_VERSION = 1
 _PLY_MAGIC_COMMENT = "prospect_flow spectral cloud"
+_PLY_WAVELENGTHS_PER_LINE = 32  # ≤ 32 × 24 characters: under RPly's 1024-byte line buffer
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,7 +270,8 @@ def load_npz(path: str | os.PathLike[str]) -> SpectralCloud:
 def save_ply(cloud: SpectralCloud, path: str | os.PathLike[str]) -> None:
     """Binary little-endian PLY: x y z (double), count (int), reflectance_000… (float, NaN = unobserved).
 
-    The wavelengths go in a `comment wavelengths_nm …` header line.
+    The wavelengths go in `comment wavelengths_nm …` header lines, read in order (at most
+    _PLY_WAVELENGTHS_PER_LINE per line: RPly, Open3D's PLY reader, overflows on lines over 1 KB).
     """
     n, b = len(cloud), cloud.wavelengths_nm.size
     dtype = _ply_dtype(b)
@@ -281,7 +283,7 @@ def save_ply(cloud: SpectralCloud, path: str | os.PathLike[str]) -> None:
         "ply",
         "format binary_little_endian 1.0",
         f"comment {_PLY_MAGIC_COMMENT}",
-        "comment wavelengths_nm " + " ".join(repr(float(w)) for w in cloud.wavelengths_nm),
+        *_wavelength_comments(cloud.wavelengths_nm),
         f"element vertex {n}",
         "property double x",
         "property double y",
@@ -313,14 +315,8 @@ def load_ply(path: str | os.PathLike[str]) -> SpectralCloud:
         or f"comment {_PLY_MAGIC_COMMENT}" not in lines
     ):
         raise ValueError(f"{path}: not a binary little-endian spectral-cloud PLY written by save_ply")
-    wavelengths = next(
-        (
-            np.array(ln.split()[2:], dtype=np.float64)
-            for ln in lines
-            if ln.startswith("comment wavelengths_nm ")
-        ),
-        None,
-    )
+    values = [v for ln in lines if ln.startswith("comment wavelengths_nm ") for v in ln.split()[2:]]
+    wavelengths = np.array(values, dtype=np.float64) if values else None
     vertex = next((int(ln.split()[2]) for ln in lines if ln.startswith("element vertex ")), None)
     if wavelengths is None or vertex is None:
         raise ValueError(f"{path}: PLY header lacks the wavelength comment or the vertex count")
@@ -333,6 +329,12 @@ def load_ply(path: str | os.PathLike[str]) -> SpectralCloud:
     cloud._mean[:] = rows["reflectance"]
     cloud._mean[cloud._count == 0] = np.nan
     return cloud
+
+
+def _wavelength_comments(wavelengths_nm: np.ndarray) -> list[str]:
+    w = [repr(float(v)) for v in wavelengths_nm]
+    step = _PLY_WAVELENGTHS_PER_LINE
+    return ["comment wavelengths_nm " + " ".join(w[i:i + step]) for i in range(0, len(w), step)]
 
 
 def _ply_dtype(n_bands: int) -> np.dtype:
