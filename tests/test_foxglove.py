@@ -1,0 +1,108 @@
+"""Foxglove live: the bus through the official foxglove-sdk WebSocket server to a real WebSocket client
+speaking Foxglove's protocol (advertise, subscribe, binary message data)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+
+import pytest
+from websockets.sync.client import connect
+
+from prospect_flow import topics
+from prospect_flow.errors import ConfigError
+from prospect_flow.messages import codec, pb
+from prospect_flow.runtime.bus.base import Envelope
+from prospect_flow.runtime.bus.inprocess import InProcessBus
+from prospect_flow.viz.foxglove_live import BridgeConfig, FoxgloveBridge
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+
+
+def _recv_json(ws, op: str, timeout_s: float = 5.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = ws.recv(timeout=deadline - time.monotonic())
+        if isinstance(msg, str) and json.loads(msg)["op"] == op:
+            return json.loads(msg)
+    raise AssertionError(f"no {op} within {timeout_s} s")
+
+
+def _recv_data(ws, timeout_s: float = 5.0) -> tuple[int, int, bytes]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = ws.recv(timeout=deadline - time.monotonic())
+        if isinstance(msg, bytes) and msg[:1] == b"\x01":  # opcode 1: message data
+            sub, log_time = struct.unpack("<IQ", msg[1:13])
+            return sub, log_time, msg[13:]
+    raise AssertionError(f"no message data within {timeout_s} s")
+
+
+def test_the_bus_reaches_a_foxglove_client_with_each_topics_schema(tmp_path):
+    bus = InProcessBus()
+    with FoxgloveBridge(bus, BridgeConfig(port=0)) as bridge:
+        assert bridge.url.startswith("ws://127.0.0.1:")  # loopback by default
+        progress = pb.ScanProgress(state=pb.SCAN_ACQUIRING, planned=7)
+        progress.header.stamp_ns = 5_000
+        bus.publish(topics.SCAN_PROGRESS.key, progress)
+        bus.publish(topics.CLOCK.key, pb.Clock(stamp_ns=1))
+        bus.run_until_idle()
+        with connect(bridge.url, subprotocols=[SUBPROTOCOL]) as ws:
+            assert _recv_json(ws, "serverInfo")["name"] == "prospect_flow"
+            channels = {c["topic"]: c for c in _recv_json(ws, "advertise")["channels"]}
+            while set(channels) != {topics.SCAN_PROGRESS.key, topics.CLOCK.key}:
+                channels.update({c["topic"]: c for c in _recv_json(ws, "advertise")["channels"]})
+            ch = channels[topics.SCAN_PROGRESS.key]
+            assert ch["encoding"] == "protobuf" and ch["schemaName"] == "prospect.ScanProgress"
+            assert ch["schemaEncoding"] == "protobuf"
+            import base64
+
+            assert base64.b64decode(ch["schema"]) == codec.schema_data("prospect.ScanProgress")
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": ch["id"]}]}))
+            for _ in range(50):  # until the server has taken the subscription
+                bus.publish(topics.SCAN_PROGRESS.key, progress)
+                bus.run_until_idle()
+                try:
+                    sub, log_time, payload = _recv_data(ws, timeout_s=0.1)
+                    break
+                except (AssertionError, TimeoutError):
+                    continue
+            else:
+                raise AssertionError("the subscription never delivered")
+            assert sub == 3 and log_time == 5_000
+            assert pb.ScanProgress.FromString(payload) == progress
+        assert bridge.forwarded[topics.SCAN_PROGRESS.key] >= 2
+
+
+def test_samples_that_are_not_their_topics_type_are_not_forwarded():
+    bus = InProcessBus()
+    with FoxgloveBridge(bus, BridgeConfig(port=0)) as bridge:
+        wrong = Envelope(topics.ACQUISITION.key, "prospect.Clock", pb.Clock(stamp_ns=3).SerializeToString(), 3, 0)
+        bus.publish_envelope(wrong)
+        bus.run_until_idle()
+        assert bridge.refused[topics.ACQUISITION.key] == 1 and not bridge.forwarded
+
+
+def test_a_port_in_use_is_one_line():
+    bus = InProcessBus()
+    with FoxgloveBridge(bus, BridgeConfig(port=0)) as first:
+        with pytest.raises(ConfigError, match=f"foxglove: cannot listen on 127.0.0.1:{first.port}"):
+            FoxgloveBridge(bus, BridgeConfig(port=first.port))
+
+
+def test_the_committed_layout_is_the_generated_one_and_names_bridged_topics():
+    from pathlib import Path
+
+    from prospect_flow.viz.foxglove_live import layout_json
+
+    committed = Path(__file__).resolve().parents[1] / "config" / "foxglove-layout.json"
+    assert json.loads(committed.read_text()) == json.loads(layout_json())  # scripts/make_foxglove_layout.py
+    text = committed.read_text()
+    for key in (topics.TOF_RANGES.key, topics.SERVO_STATE.key, topics.SPECTRUM_CALIBRATED.key,
+                topics.OBJECT_CLOUD.key, topics.SCAN_PROGRESS.key):
+        assert f'"{key}' in text
+    fields = {"distance_m": pb.ToFRanges, "present_rad": pb.ServoState, "reflectance": pb.CalibratedSpectrum,
+              "wavelengths_nm": pb.CalibratedSpectrum, "state": pb.ScanProgress}
+    for field, msg in fields.items():  # the plotted paths exist in the messages
+        assert field in msg.DESCRIPTOR.fields_by_name
