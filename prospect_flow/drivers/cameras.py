@@ -25,6 +25,7 @@ import numpy as np
 from prospect_flow.drivers._common import Device, MissingSDKError, import_sdk, requires_open
 from prospect_flow.drivers.protocols import DepthCamera
 from prospect_flow.errors import ConfigError, DriverError
+from prospect_flow.runtime.config import Bound, check_bounds
 
 __all__ = [
     "BACKENDS",
@@ -80,6 +81,9 @@ class _Camera(Device, abc.ABC):
             points = points[keep]
             rgb = rgb[keep] if rgb is not None else None
         return np.ascontiguousarray(points, dtype=np.float64), rgb
+
+
+_CAPTURE_TIMEOUT_MS = Bound(hi=600_000, why="ten minutes")
 
 
 def _positive(config: object, *names: str) -> None:
@@ -194,6 +198,7 @@ class FileCameraConfig:
             raise ConfigError(f"frames: expected a file-name pattern such as '*.ply', got {self.frames!r}")
         if not (math.isfinite(self.scale_m) and self.scale_m > 0):
             raise ConfigError(f"scale_m: must be a positive number (metres per file unit), got {self.scale_m!r}")
+        Bound(hi=1000.0, why="metres per file unit").check("scale_m", self.scale_m)
 
 
 class FileCamera(_Camera):
@@ -318,6 +323,7 @@ class AzureKinectConfig:
         if self.depth_mode not in AZURE_DEPTH_MODES:
             raise ConfigError(f"depth_mode: expected one of {', '.join(AZURE_DEPTH_MODES)}, got {self.depth_mode!r}")
         _positive(self, "timeout_ms")
+        check_bounds(self, {"device_id": Bound(hi=255), "timeout_ms": _CAPTURE_TIMEOUT_MS})
 
 
 class AzureKinect(_Camera):
@@ -466,6 +472,8 @@ class RealSenseConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "width", "height", "fps", "timeout_ms")
+        check_bounds(self, {"width": Bound(hi=4096), "height": Bound(hi=4096),
+                            "fps": Bound(hi=1000, why="D4xx: 300 fps at most"), "timeout_ms": _CAPTURE_TIMEOUT_MS})
 
 
 class RealSense(_Camera):

@@ -42,6 +42,7 @@ from prospect_flow.drivers.xl330 import (
     Register,
 )
 from prospect_flow.errors import ConfigError, DriverError, GoalRefusedError
+from prospect_flow.runtime.config import Bound
 
 __all__ = [
     "DynamixelBus",
@@ -158,6 +159,8 @@ class DynamixelConfig:
         for name in ("latency_ms", "boot_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        Bound(hi=1000.0, why="every packet waits up to twice this").check("latency_ms", self.latency_ms)
+        Bound(hi=60.0, why="an XL330 boots in well under a second").check("boot_timeout_s", self.boot_timeout_s)
 
 
 def _tick_window(tick_min: ArrayLike, tick_max: ArrayLike, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -36,6 +36,7 @@ from prospect_flow.drivers.tof_lamp_protocol import (
     parse_line,
 )
 from prospect_flow.errors import ConfigError, DriverError
+from prospect_flow.runtime.config import Bound, check_bounds
 
 __all__ = ["BoardCounters", "BoardReportedError", "QtPyConfig", "QtPyToFLampBoard", "ToFBoardTimeout"]
 
@@ -50,6 +51,15 @@ class ToFBoardTimeout(DriverError):
 
 class BoardReportedError(DriverError):
     """The board answered a command with an ERR line."""
+
+
+_QTPY_BOUNDS = {
+    "baudrate": Bound(hi=12_000_000),
+    "timeout_s": Bound(hi=60.0),
+    "ack_timeout_s": Bound(hi=60.0),
+    "hello_timeout_s": Bound(hi=60.0),
+    "max_line_bytes": Bound(hi=65_536, why="the board's longest line is ~100 bytes"),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +80,7 @@ class QtPyConfig:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
         if self.max_line_bytes < 64:
             raise ConfigError(f"max_line_bytes: must be at least 64, got {self.max_line_bytes}")
+        check_bounds(self, _QTPY_BOUNDS)
 
 
 @dataclass(frozen=True, slots=True)

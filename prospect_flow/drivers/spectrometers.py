@@ -17,6 +17,7 @@ import numpy as np
 from prospect_flow.drivers._common import Device, import_sdk, requires_open
 from prospect_flow.drivers.protocols import Spectrometer
 from prospect_flow.errors import ConfigError, DriverError
+from prospect_flow.runtime.config import Bound
 
 __all__ = ["BACKENDS", "IbsenPebble", "SeabreezeConfig", "SeabreezeSpectrometer", "SpectrometerNotSupportedError"]
 
@@ -79,6 +80,8 @@ class SeabreezeConfig:
     def __post_init__(self) -> None:
         if self.integration_time_us <= 0:
             raise ConfigError(f"integration_time_us: must be positive, got {self.integration_time_us}")
+        Bound(hi=3_600_000_000, why="one hour, the longest Ocean Insight integration").check(
+            "integration_time_us", self.integration_time_us)
 
 
 class SeabreezeSpectrometer(Device):

@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 
 from prospect_flow.drivers._common import Device, import_sdk, requires_open
 from prospect_flow.errors import ConfigError, DriverError, KinematicsError, UnreachablePoseError
+from prospect_flow.runtime.config import Bound, check_bounds
 
 __all__ = ["ArmStoppedError", "URArm", "URConfig"]
 
@@ -61,6 +62,14 @@ class RTDEReceive(Protocol):
     def disconnect(self) -> None: ...
 
 
+_UR_BOUNDS = {
+    "position_tolerance_m": Bound(hi=0.1),
+    "rotation_tolerance_rad": Bound(hi=1.0),
+    "poll_s": Bound(hi=1.0, why="an e-stop is acted on within one poll"),
+    "move_timeout_s": Bound(hi=3600.0),
+}
+
+
 @dataclass(frozen=True, slots=True)
 class URConfig:
     """The controller's address and motion limits (a rig's ``[arm.ur]``) in SI units: tool speed m/s,
@@ -93,6 +102,7 @@ class URConfig:
         for name in ("position_tolerance_m", "rotation_tolerance_rad", "poll_s", "move_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name}: must be positive, got {getattr(self, name)}")
+        check_bounds(self, _UR_BOUNDS)
 
 
 def _ur_pose(translation: ArrayLike, rotation: ArrayLike) -> list[float]:

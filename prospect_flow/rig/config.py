@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import os
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -58,6 +59,7 @@ from prospect_flow.drivers.spectrometers import IbsenPebble, SeabreezeConfig, Se
 from prospect_flow.drivers.ur import URArm, URConfig
 from prospect_flow.errors import ConfigError
 from prospect_flow.kinematics.stewart import N_LEGS, StewartGeometry
+from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.sim.config import SimRigConfig
 
 if TYPE_CHECKING:
@@ -130,12 +132,15 @@ class SettleConfig:
     tolerance_ticks: int = 3  # XL330: 4096 ticks/rev, 3 ticks ≈ 0.26°
 
     def __post_init__(self) -> None:
-        for name in ("timeout_s", "still_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name}: must be positive, got {getattr(self, name)!r}")
-        for name in ("poll_s", "tolerance_ticks"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"{name}: must not be negative, got {getattr(self, name)!r}")
+        check_bounds(self, _SETTLE_BOUNDS)
+
+
+_SETTLE_BOUNDS = {
+    "timeout_s": Bound(hi=600.0, positive=True, why="ten minutes"),
+    "poll_s": Bound(0, 1.0),
+    "still_s": Bound(hi=60.0, positive=True),
+    "tolerance_ticks": Bound(0, 4095, why="XL330: one revolution"),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,8 +168,7 @@ class ToFLampSection:
     lamp_warmup_s: float = 1.0  # "lamps on" is acknowledged this long after switching (halogen filament)
 
     def __post_init__(self) -> None:
-        if not self.lamp_warmup_s >= 0:
-            raise ConfigError(f"lamp_warmup_s: must not be negative, got {self.lamp_warmup_s!r}")
+        Bound(0, 60.0, why="the filament's time constant is 0.15 s").check("lamp_warmup_s", self.lamp_warmup_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,10 +254,17 @@ class EmulatorSection:
     socket: str = ""
     wire_log: str = ""
 
+    def __post_init__(self) -> None:
+        if len(os.fsencode(self.socket)) > MAX_SOCKET_PATH:
+            raise ConfigError(f"socket: a Unix socket path holds at most {MAX_SOCKET_PATH} bytes, got "
+                              f"{len(os.fsencode(self.socket))} ({self.socket[:40]!r}...): use a shorter path")
+
     @property
     def enabled(self) -> bool:
         return bool(self.socket)
 
+
+MAX_SOCKET_PATH = 107  # sockaddr_un.sun_path on Linux: 108 bytes with the final NUL
 
 DeviceSection = ServoSection | ToFLampSection | SpectrometerSection | ArmSection | CameraSection
 
@@ -282,6 +293,7 @@ class RigConfig:
     path: str = ""
 
     def __post_init__(self) -> None:
+        self._check_ports()
         if not self.emulator.enabled:
             return
         if self.camera.backend not in (CameraBackend.SIM, CameraBackend.FILE):
@@ -291,6 +303,27 @@ class RigConfig:
             raise ConfigError("spectrometer.backend: 'ibsen_pebble' cannot be emulated (use 'seabreeze' or 'sim')")
         if self.arm.backend is ArmBackend.UR and self.arm.ur.tcp_offset is not None:
             raise ConfigError("arm.ur.tcp_offset: the emulated arm's TCP is the Stewart base; leave it unset")
+
+    def _check_ports(self) -> None:
+        """One port (or socket) per device: the serial devices in use and the emulator's socket."""
+        used: list[tuple[str, str]] = []
+        if self.servo.backend is ServoBackend.DYNAMIXEL:
+            used.append(("servo.dynamixel.port", self.servo.dynamixel.port))
+        if self.tof_lamp.backend is ToFLampBackend.QTPY:
+            used.append(("tof_lamp.qtpy.port", self.tof_lamp.qtpy.port))
+        if self.emulator.enabled:
+            used.append(("emulator.socket", self.emulator.socket))
+        seen: dict[str, str] = {}
+        for key, port in used:
+            if not port:
+                raise ConfigError(f"{key}: required with this backend (the device's path, e.g. /dev/ttyUSB0)")
+            # hardware: one device under two names (a udev symlink and its target) is one port; the
+            # emulator makes its links itself, so its names are compared as written
+            path = os.path.expanduser(port)
+            where = os.path.abspath(path) if self.emulator.enabled else os.path.realpath(path)
+            if where in seen:
+                raise ConfigError(f"{key}: {port!r} is also {seen[where]}: two devices cannot share one port")
+            seen[where] = key
 
     @classmethod
     def from_mapping(cls, doc: Mapping[str, object], *, path: str = "") -> RigConfig:
@@ -336,7 +369,7 @@ def load_rig(path: str | Path) -> RigConfig:
     from prospect_flow.runtime.config import read_toml
 
     path = Path(path)
-    doc = read_toml(path)
+    doc = read_toml(path, what="rig config")
     try:
         return RigConfig.from_mapping(doc, path=str(path))
     except ConfigError as e:

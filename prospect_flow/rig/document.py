@@ -12,8 +12,9 @@
 `prospect scan` builds everything from it (the built-in default: the simulated boulder), writes the
 resolved document — every key, defaults filled in — beside the recording and into it (MCAP metadata
 `prospect.scan`), and `replay --nodes`, `check` and the experiments rebuild from the recording alone.
-Every consumer of the geometry takes it from here. Unknown keys and wrong types are ConfigErrors
-naming the key path.
+Every consumer of the geometry takes it from here. Unknown keys, wrong types, values outside their
+bounds (every size, time and count has one) and two devices on one port are ConfigErrors naming the key
+path; a file that is no readable UTF-8 TOML (a directory, a FIFO, a device, too large) one naming the file.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from typing import Any
 from prospect_flow.errors import ConfigError, RecordingError
 from prospect_flow.rig.config import RigConfig
 from prospect_flow.rig.stored import FORMAT, METADATA_NAME, metadata_for
-from prospect_flow.runtime.config import config_from_mapping, config_to_mapping, read_toml
+from prospect_flow.runtime.config import Bound, config_from_mapping, config_to_mapping, parse_toml, read_toml
 from prospect_flow.runtime.node import Node, NodeHost, load_node
 
 __all__ = [
@@ -51,6 +52,7 @@ DEVICE_NODES = ("servo", "tof_lamp", "spectrometer", "arm", "camera")
 DEFAULT_NODES = ("sim", *CORE_NODES)  # every device simulated: one `sim` node holds the world
 LOCAL = "local"
 _RIG_SECTIONS = (*DEVICE_NODES, "stewart", "sim", "emulator")
+MAX_SCAN_ID = 200
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +61,12 @@ class ScanSection:
 
     id: str = "scan"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.id) > MAX_SCAN_ID:
+            raise ConfigError(f"id: at most {MAX_SCAN_ID} characters (it is in every message header), "
+                              f"got {len(self.id)}")
+        Bound(0, 2**63 - 1, why="TOML integers are 64-bit").check("seed", self.seed)
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,10 +115,7 @@ class ScanDocument:
                   ) -> ScanDocument:
         """`only`: check (and import) just these nodes' parameters, keeping the others' tables as
         written: a node process reads the document `prospect scan` already checked whole."""
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{source}: not valid TOML: {e}") from e
+        doc = parse_toml(text, source=source)
         try:
             return cls.from_mapping(doc, only=only)
         except ConfigError as e:
@@ -202,7 +207,10 @@ def default_nodes(rig: RigConfig) -> tuple[str, ...]:
 def _node_entry(name: str, table: object) -> NodeEntry:
     if not isinstance(table, Mapping):
         raise ConfigError(f"nodes.{name}: expected a table of parameters, got {table!r}")
-    cls: type[Node] = load_node(name)
+    try:
+        cls: type[Node] = load_node(name)
+    except ConfigError as e:
+        raise ConfigError(f"nodes.{name}: {e}") from e
     values = dict(table)
     host = values.pop("host", LOCAL)
     if not isinstance(host, str) or not host:
@@ -235,12 +243,14 @@ def _toml_value(raw: str) -> object:
         return tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         return raw  # a bare word: a string
+    except RecursionError:
+        raise ConfigError(f"--set value {raw[:40]!r}...: arrays or tables nested too deeply") from None
 
 
 def load_document(path: str | Path, *, only: Sequence[str] | None = None) -> ScanDocument:
     """Read and check a scan document (or a rig file: the default nodes then run on that rig)."""
     path = Path(path)
-    doc = read_toml(path)
+    doc = read_toml(path, what="scan document")
     try:
         return ScanDocument.from_mapping(doc, only=only)
     except ConfigError as e:

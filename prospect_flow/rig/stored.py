@@ -3,10 +3,9 @@ recorder stores the document text it is given without loading the rig's drivers 
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
-from prospect_flow.errors import ConfigError
+from prospect_flow.runtime.config import parse_toml, read_config_text
 
 FORMAT = 1  # bump when the document's shape changes; recordings carry it
 METADATA_NAME = "prospect.scan"  # the MCAP metadata record holding {"format", "document"}
@@ -18,15 +17,8 @@ def metadata_for(text: str) -> dict[str, dict[str, str]]:
 
 
 def read_document_text(path: str | Path) -> str:
-    """A document file's text, checked to be TOML (its keys are checked by whoever builds from it)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-        tomllib.loads(text)
-    except FileNotFoundError as e:
-        raise ConfigError(f"{path}: scan document not found") from e
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: cannot read the scan document ({e})") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    """A document file's text, checked to be TOML (its keys are checked by whoever builds from it);
+    a file that is missing, unreadable, not UTF-8 or not TOML is a one-line ConfigError naming it."""
+    text = read_config_text(path, what="scan document")
+    parse_toml(text, source=str(path))
     return text

@@ -9,6 +9,7 @@ import dataclasses
 import enum
 import functools
 import math
+import stat
 import tomllib
 import types
 import typing
@@ -17,17 +18,65 @@ from pathlib import Path
 
 from prospect_flow.errors import ConfigError
 
+MAX_CONFIG_BYTES = 16 * 1024 * 1024  # a resolved scan document is ~10 kB; more is no config file
 
-def read_toml(path: str | Path) -> dict:
-    """A TOML file as a dict; a missing or malformed file is a ConfigError naming it."""
+
+def read_config_text(path: str | Path, *, what: str = "config file") -> str:
+    """A config file's text; anything that is not a readable regular file of UTF-8 text (missing, a
+    directory, a FIFO or device, unreadable, larger than MAX_CONFIG_BYTES, not UTF-8) is a one-line
+    ConfigError naming the file. A leading UTF-8 byte-order mark is dropped."""
     path = Path(path)
     try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
+        st = path.stat()
     except FileNotFoundError as e:
-        raise ConfigError(f"{path}: rig config not found") from e
+        raise ConfigError(f"{path}: {what} not found") from e
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the {what}: {e.strerror or e}") from e
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"{path}: is a directory, not a {what}")
+    if not stat.S_ISREG(st.st_mode):  # opening a FIFO blocks, a device never ends
+        raise ConfigError(f"{path}: not a regular file ({_file_kind(st.st_mode)}), so not a {what}")
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the {what}: {e.strerror or e}") from e
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // (1024 * 1024)} MiB, not a {what}")
+    return decode_config_text(data, source=str(path))
+
+
+def decode_config_text(data: bytes, *, source: str) -> str:
+    """UTF-8 bytes as text (a leading byte-order mark dropped); otherwise a ConfigError naming the
+    first bad byte, its offset and line."""
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise ConfigError(f"{source}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}, "
+                          f"line {line}): save it as UTF-8") from None
+
+
+def parse_toml(text: str, *, source: str) -> dict:
+    """TOML text as a dict; malformed (or absurdly nested) TOML is a ConfigError naming `source`."""
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        raise ConfigError(f"{source}: not valid TOML: {e}") from e
+    except RecursionError:
+        raise ConfigError(f"{source}: not valid TOML: arrays or tables nested too deeply") from None
+
+
+def read_toml(path: str | Path, *, what: str = "config file") -> dict:
+    """A TOML file as a dict; a file that is missing, unreadable, not UTF-8 or malformed is a
+    ConfigError naming it (see read_config_text)."""
+    return parse_toml(read_config_text(path, what=what), source=str(path))
+
+
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+             (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), "an unknown file type")
 
 
 def config_from_mapping(cls: type, mapping: Mapping[str, object], *, section: str):
@@ -95,8 +144,12 @@ def _coerce(value: object, hint: object, path: str) -> object:
             raise ConfigError(f"{path}: expected true/false, got {value!r}")
         return value
     if hint is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)  # 4e5 is 400000; 1.5, inf and nan stay refused
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        if not -(2**63) <= value < 2**63:  # TOML integers are 64-bit (tomllib reads any size)
+            raise ConfigError(f"{path}: expected a 64-bit integer, got {value!r}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
@@ -105,10 +158,40 @@ def _coerce(value: object, hint: object, path: str) -> object:
     if hint is str:
         if not isinstance(value, str):
             raise ConfigError(f"{path}: expected a string, got {value!r}")
+        if "\x00" in value:  # no path, host or name holds one; open() and the bus would fail on it later
+            raise ConfigError(f"{path}: must not contain a NUL character, got {value!r}")
         return value
     raise ConfigError(f"{path}: unsupported option type {hint}")
 
 
+@dataclasses.dataclass(frozen=True, slots=True)
+class Bound:
+    """The values a numeric setting may take: ``lo <= value <= hi`` (None: no such bound), and
+    ``value > 0`` as well when ``positive``. ``why`` says where the upper bound comes from."""
+
+    lo: float | None = None
+    hi: float | None = None
+    positive: bool = False
+    why: str = ""
+
+    def check(self, name: str, value: float) -> None:
+        """A ConfigError "name: ..." stating the bound the value breaks."""
+        why = f" ({self.why})" if self.why else ""
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+        if self.positive and not value > 0:
+            raise ConfigError(f"{name}: must be positive, got {value!r}")
+        if self.lo is not None and value < self.lo:
+            least = "must not be negative" if self.lo == 0 else f"must be at least {self.lo!r}"
+            raise ConfigError(f"{name}: {least}, got {value!r}")
+        if self.hi is not None and value > self.hi:
+            raise ConfigError(f"{name}: must be at most {self.hi!r}{why}, got {value!r}")
+
+
+def check_bounds(config: object, bounds: Mapping[str, Bound]) -> None:
+    """Check each named field of a config dataclass against its Bound (from its __post_init__)."""
+    for name, bound in bounds.items():
+        bound.check(name, getattr(config, name))
 
 
 def config_to_mapping(config: object, *, exclude: tuple[str, ...] = ()) -> dict:

@@ -2,6 +2,8 @@
 
 Units are SI unless the name says otherwise; times that the clock advances by are integer ns.
 Defaults describe the PROSPECT hardware (see each field's comment for the source or the tuning).
+Every number is bounded when the config is made (the _BOUNDS tables): sizes so that the world fits in
+memory, times and rates so that a scan ends, fractions to [0, 1].
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from prospect_flow.errors import ConfigError
+from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.sim.light import RoomSpectrum
 from prospect_flow.sim.spectra import DEFAULT_WAVELENGTH_COEFFS
 
@@ -25,6 +28,103 @@ __all__ = [
     "SpectrometerSimConfig",
     "ToFSimConfig",
 ]
+
+MAX_POINTS = 20_000_000  # scene samples: building 2M peaked at 0.7 GB, so 20M needs ~7 GB
+MAX_WAVELENGTH_COEFFS = 8
+WAVELENGTH_RANGE_NM = (200.0, 2600.0)  # UV to SWIR: any grating spectrometer's axis lies inside
+MAX_TILE_RADIUS_M = 0.05  # 126 000 white-tile samples on the 0.25 mm grid
+MAX_CAMERA_PIXELS = 2**21  # 2 097 152: a 1920 × 1080 or 1024 × 1024 (Azure Kinect WFOV) depth image
+_NS_PER_S = 1_000_000_000
+
+_SERVO_BOUNDS = {
+    "max_speed_rad_s": Bound(hi=100.0, positive=True, why="the XL330's no-load speed is ~10 rad/s"),
+    "deadband_rad": Bound(0, 0.5),
+    "backlash_rad": Bound(0, 0.5),
+    "spread": Bound(0, 1.0),
+    "platform_mass_kg": Bound(0, 10.0),
+    "transaction_ns": Bound(0, _NS_PER_S),
+}
+_LAMP_BOUNDS = {
+    "filament_k": Bound(hi=4000.0, positive=True, why="tungsten melts at 3695 K"),
+    "ambient_k": Bound(0, 1000.0),
+    "warmup_s": Bound(hi=60.0, positive=True),
+    "cooldown_s": Bound(hi=60.0, positive=True),
+    "radius_m": Bound(0, 0.5),
+    "aim_distance_m": Bound(hi=1.0, positive=True),
+    "beam_exponent": Bound(0, 1000.0),
+    "luminous_flux_lm": Bound(0, 100_000.0),
+    "switch_ns": Bound(0, _NS_PER_S),
+}
+_SPECTROMETER_BOUNDS = {
+    "bands": Bound(8, 4096, why="grating spectrometers have 256..4096 pixels"),
+    "max_count": Bound(hi=2.0**32, positive=True, why="a 32-bit ADC"),
+    "min_integration_time_us": Bound(1, 3_600_000_000),
+    "max_integration_time_us": Bound(1, 3_600_000_000, why="one hour"),
+    "readout_us": Bound(0, 10_000_000),
+    "bias_counts": Bound(0),
+    "dark_rate_counts_s": Bound(0, 1e9),
+    "dark_pattern": Bound(0, 1.0),
+    "read_noise_counts": Bound(0, 1e6),
+    "electrons_per_count": Bound(hi=1e6, positive=True),
+    "white_peak_fraction": Bound(hi=1.0, positive=True),
+    "na": Bound(hi=0.95, positive=True),
+    "tile_reflectance": Bound(hi=1.0, positive=True),
+    "reference_distance_m": Bound(hi=1.0, positive=True),
+    "max_cone_depth_m": Bound(hi=10.0, positive=True),
+    "visibility_tolerance_m": Bound(0, 0.1),
+    "max_elements": Bound(64, 32_768, why="each element is lit from every sky direction: memory"),
+}
+_ROOM_LIGHT_BOUNDS = {
+    "illuminance_lux": Bound(0, 200_000.0, why="direct sunlight is ~100 000 lx"),
+    "shade_radius_m": Bound(0, 1.0),
+    "directions": Bound(8, 256, why="per surface element: memory"),
+}
+_TOF_BOUNDS = {
+    "timing_budget_ns": Bound(hi=_NS_PER_S, positive=True, why="VL53L4CD: 10..200 ms"),
+    "half_angle_deg": Bound(hi=45.0, positive=True),
+    "range_noise_m": Bound(0, 1.0),
+    "resolution_m": Bound(hi=0.1, positive=True),
+    "sigma_threshold_m": Bound(0, 10.0),
+    "signal_threshold": Bound(0, 1e6),
+    "interference_threshold": Bound(0, 1.0),
+}
+_ARM_BOUNDS = {
+    "speed_m_s": Bound(hi=3.0, positive=True, why="a UR's tool speed limit"),
+    "angular_speed_rad_s": Bound(hi=10.0, positive=True),
+    "settle_s": Bound(0, 60.0),
+    "repeatability_m": Bound(0, 0.01),
+    "repeatability_rad": Bound(0, 0.1),
+}
+_CAMERA_BOUNDS = {
+    "width": Bound(1, 8192),
+    "height": Bound(1, 8192),
+    "fx": Bound(hi=1e5, positive=True),
+    "fy": Bound(hi=1e5, positive=True),
+    "scale": Bound(hi=16.0, positive=True),
+    "range_noise_m": Bound(0, 1.0),
+    "range_noise_per_m2": Bound(0, 1.0),
+    "dropout": Bound(0, 1.0),
+    "grazing_cos": Bound(0, 1.0),
+    "min_range_m": Bound(0),
+    "max_range_m": Bound(hi=100.0, positive=True),
+    "flying_pixels": Bound(0, 1.0),
+    "edge_jump_m": Bound(0, 10.0),
+    "frame_ns": Bound(hi=10 * _NS_PER_S, positive=True),
+}
+_RIG_BOUNDS = {
+    "n_points": Bound(1000, MAX_POINTS, why="a larger scene does not fit in memory"),
+}
+
+
+def _check_wavelength_axis(bands: int, coeffs: tuple[float, ...]) -> None:
+    """λ(i) = Σ c_k i^k (sim.spectra.wavelength_axis) strictly increasing inside WAVELENGTH_RANGE_NM."""
+    lam = [sum(c * float(i) ** k for k, c in enumerate(coeffs)) for i in range(bands)]
+    lo, hi = WAVELENGTH_RANGE_NM
+    if not all(math.isfinite(x) for x in lam) or lam[0] < lo or lam[-1] > hi:
+        raise ConfigError(f"wavelength_coeffs: the axis spans {lam[0]:.4g}..{lam[-1]:.4g} nm over {bands} bands, "
+                          f"not inside {lo:g}..{hi:g} nm")
+    if any(b <= a for a, b in zip(lam, lam[1:], strict=False)):
+        raise ConfigError(f"wavelength_coeffs: the axis must increase with the pixel index over all {bands} bands")
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,6 +141,9 @@ class ServoSimConfig:
     spread: float = 0.5  # each servo's dead-band and play are drawn in nominal × [1 − spread, 1 + spread]
     platform_mass_kg: float = 0.20  # platform, lamps, ToF board and fiber ferrule
     transaction_ns: int = 1_000_000  # one sync read/write on the bus at 57600 baud
+
+    def __post_init__(self) -> None:
+        check_bounds(self, _SERVO_BOUNDS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,6 +162,13 @@ class LampSimConfig:
     # 5 V miniature QTH lamps (Ocean Insight) without a rating; 15 lm is a 5 V ~1 W halogen bulb (assumed)
     luminous_flux_lm: float = 15.0
     switch_ns: int = 2_000_000  # MOSFET switch + board acknowledgement
+
+    def __post_init__(self) -> None:
+        check_bounds(self, _LAMP_BOUNDS)
+        for i, angle in enumerate(self.angles_deg):
+            Bound(-360.0, 360.0).check(f"angles_deg[{i}]", angle)
+        if not self.ambient_k < self.filament_k:
+            raise ConfigError(f"ambient_k: must be below filament_k ({self.filament_k!r} K), got {self.ambient_k!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +202,24 @@ class SpectrometerSimConfig:
     def __post_init__(self) -> None:
         if self.max_elements < 64:
             raise ConfigError(f"max_elements: need at least 64 surface elements, got {self.max_elements}")
+        check_bounds(self, _SPECTROMETER_BOUNDS)
+        if not 1 <= len(self.wavelength_coeffs) <= MAX_WAVELENGTH_COEFFS:
+            raise ConfigError(f"wavelength_coeffs: expected 1 to {MAX_WAVELENGTH_COEFFS} polynomial coefficients "
+                              f"(λ(i) = Σ c_k i^k nm), got {len(self.wavelength_coeffs)}")
+        _check_wavelength_axis(self.bands, self.wavelength_coeffs)
+        if not self.min_integration_time_us <= self.max_integration_time_us:
+            raise ConfigError(f"min_integration_time_us: above max_integration_time_us "
+                              f"({self.max_integration_time_us}), got {self.min_integration_time_us}")
+        Bound(self.min_integration_time_us, self.max_integration_time_us,
+              why="max_integration_time_us").check("integration_time_us", self.integration_time_us)
+        if not self.bias_counts < self.max_count:
+            raise ConfigError(f"bias_counts: must be below max_count ({self.max_count!r}), got {self.bias_counts!r}")
+        # the white tile is sampled on a 0.25 mm grid over the disc the fiber sees (sim.optics.reference_tile)
+        radius = self.reference_distance_m * math.tan(math.asin(self.na))
+        if radius > MAX_TILE_RADIUS_M:
+            raise ConfigError(f"reference_distance_m: the fiber sees a white-tile disc of radius {radius:.3g} m "
+                              f"(reference_distance_m × tan(asin(na))), at most {MAX_TILE_RADIUS_M} m: hold the "
+                              "tile nearer or lower na")
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +239,7 @@ class RoomLightSimConfig:
             raise ConfigError(f"illuminance_lux: must be a finite number >= 0, got {self.illuminance_lux!r}")
         if self.directions < 8:
             raise ConfigError(f"directions: need at least 8, got {self.directions}")
+        check_bounds(self, _ROOM_LIGHT_BOUNDS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +254,9 @@ class ToFSimConfig:
     signal_threshold: float = 0.5  # albedo·cos/d² (m⁻²) below this: SIGNAL_BELOW_THRESHOLD (white to 1.4 m)
     interference_threshold: float = 1e-3  # lamp 940 nm emission (relative to hot) that corrupts ranging
 
+    def __post_init__(self) -> None:
+        check_bounds(self, _TOF_BOUNDS)
+
 
 @dataclass(frozen=True, slots=True)
 class ArmSimConfig:
@@ -136,6 +268,13 @@ class ArmSimConfig:
     repeatability_m: float = 1e-5  # σ per axis (UR3e: ±0.03 mm)
     repeatability_rad: float = 5e-5  # σ per axis
     home_joints_rad: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
+    def __post_init__(self) -> None:
+        check_bounds(self, _ARM_BOUNDS)
+        if len(self.home_joints_rad) != 6:
+            raise ConfigError(f"home_joints_rad: a UR arm has 6 joints, got {len(self.home_joints_rad)} values")
+        for i, q in enumerate(self.home_joints_rad):
+            Bound(-2 * math.pi, 2 * math.pi, why="UR joint limits: ±360°").check(f"home_joints_rad[{i}]", q)
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,8 +301,16 @@ class CameraSimConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.scale) and self.scale > 0.0):
             raise ConfigError(f"scale: must be a finite number > 0, got {self.scale!r}")
-        if round(self.width * self.scale) < 1 or round(self.height * self.scale) < 1:
+        check_bounds(self, _CAMERA_BOUNDS)
+        w, h = round(self.width * self.scale), round(self.height * self.scale)
+        if w < 1 or h < 1:
             raise ConfigError(f"scale: {self.scale} leaves no pixel of the {self.width} × {self.height} image")
+        if w * h > MAX_CAMERA_PIXELS:
+            raise ConfigError(f"scale: the {self.width} × {self.height} image at scale {self.scale} has {w * h} "
+                              f"pixels, at most {MAX_CAMERA_PIXELS} (every pixel is a ray cast per frame)")
+        if not self.min_range_m < self.max_range_m:
+            raise ConfigError(f"min_range_m: must be below max_range_m ({self.max_range_m!r}), "
+                              f"got {self.min_range_m!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,6 +333,15 @@ class SimRigConfig:
     arm: ArmSimConfig = field(default_factory=ArmSimConfig)
     camera: CameraSimConfig = field(default_factory=CameraSimConfig)
 
+    def __post_init__(self) -> None:
+        from prospect_flow.sim.scenes import SCENE_BUILDERS
+
+        if self.scene not in SCENE_BUILDERS:
+            raise ConfigError(f"scene: unknown scene {self.scene!r} (known: {', '.join(SCENE_BUILDERS)})")
+        check_bounds(self, _RIG_BOUNDS)
+        for i, x in enumerate(self.scene_center_m):
+            Bound(-10.0, 10.0).check(f"scene_center_m[{i}]", x)
+
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, object], *, section: str = "sim") -> SimRigConfig:
         """From a config table; device sub-tables by field name; unknown keys (``seed`` too) raise
@@ -206,7 +362,10 @@ class SimRigConfig:
         }
         flat = {k: v for k, v in mapping.items() if k not in _DEVICE_SECTIONS}
         base = config_from_mapping(_FlatRig, flat, section=section)
-        return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(_FlatRig)}, **values)
+        try:
+            return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(_FlatRig)}, **values)
+        except ConfigError as e:
+            raise ConfigError(f"{section}.{e}") from e
 
     def to_mapping(self) -> dict:
         """The TOML-ready "sim" table (seed left out: it is the scan's); from_mapping reads it back."""
