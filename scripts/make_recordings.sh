@@ -10,4 +10,5 @@ for scene in checker slab boulder; do
   .venv/bin/prospect scan --scene "$scene" --voxel 0.05 --seed 0 --camera-scale 0.25 --out "$tmp/$scene" >/dev/null
   cp "$tmp/$scene/scan.mcap" "recordings/scan-$scene.mcap"
 done
+.venv/bin/python -m prospect_flow.apps.topic_table > docs/topics.md  # its sample counts come from scan-boulder
 ls -l recordings/*.mcap

@@ -28,7 +28,7 @@ import enum
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,15 +114,17 @@ def export_paths(out: Path, fmt: ExportFormat) -> list[Path]:
 
 
 def export_cloud(cloud: SpectralCloud, out: Path, fmt: ExportFormat, *, log: AcquisitionLog | None = None,
-                 description: str = "", force: bool = False) -> list[Path]:
-    """Write `cloud` (and its acquisition log) to `out` in `fmt`; returns the files written. Existing
-    files are refused unless `force`; nothing is left behind by a failed export."""
+                 description: str = "", force: bool = False, inputs: Sequence[Path] = ()) -> list[Path]:
+    """Write `cloud` (and its acquisition log) to `out` in `fmt`; returns the files written. Each file
+    follows runtime.outputs' rule (never one of `inputs`, --force to replace an existing one, a symlink
+    replaced and not followed); nothing is left behind by a failed export."""
+    from prospect_flow.runtime.outputs import check_output
+
     fmt = ExportFormat(fmt)
     log = log if log is not None else acquisition_log(cloud)
     paths = export_paths(Path(out), fmt)
-    existing = [p for p in paths if p.exists() or p.is_symlink()]
-    if existing and not force:
-        raise ConfigError(f"{existing[0]} exists; pass --force to overwrite it")
+    for p in paths:
+        check_output(p, inputs=inputs, force=force)
     parent = paths[0].parent
     if not parent.is_dir():
         raise ConfigError(f"cannot write {paths[0]}: no directory {parent}")

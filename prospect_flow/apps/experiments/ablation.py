@@ -317,6 +317,7 @@ def _write_view(result: SceneAblation, base, path: Path, table: AblationResult) 
     import rerun.blueprint as rrb
 
     from prospect_flow.viz.rerun_view import pseudo_colour
+    from prospect_flow.viz.rrd_file import rrd_file
 
     views = [rrb.Spatial3DView(origin="/world", contents=["/world/normal/**"], name="normal matching (spectra)")]
     views += [rrb.Spatial3DView(origin="/world", contents=[f"/world/{m}/**"], name=f"SAM: {m} vs normal")
@@ -324,23 +325,21 @@ def _write_view(result: SceneAblation, base, path: Path, table: AblationResult) 
     blueprint = rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*views), rrb.TextDocumentView(origin="/table"),
                                            row_shares=[4, 1]), collapse_panels=True)
     rec = rr.RecordingStream("prospect_flow_ablation")
-    rec.save(str(path), default_blueprint=blueprint)
-    rec.log("/world/normal/cloud", rr.Points3D(base.points, colors=pseudo_colour(base.reflectance,
-                                                                                  base.wavelengths_nm, base.count),
-                                                radii=0.002), static=True)
-    vmax = max(float(np.nanmax(c.sam.per_point)) if c.sam.n_points else 0.0 for c in result.comparisons)
-    for c in result.comparisons:
-        rec.log(f"/world/{c.mode}/sam", rr.Points3D(base.points, colors=sam_colours(c.sam.per_point, vmax=vmax),
+    with rrd_file(rec, path, blueprint=blueprint):
+        rec.log("/world/normal/cloud", rr.Points3D(base.points, colors=pseudo_colour(base.reflectance,
+                                                                                      base.wavelengths_nm, base.count),
                                                     radii=0.002), static=True)
-    for s in result.scans:
-        tips, axes = _plan_arrows(s.recording)
-        if tips.size:
-            rec.log(f"/world/{s.mode}/viewpoints", rr.Arrows3D(origins=tips, vectors=axes), static=True)
-    text = format_ablation(table)
-    text += f"\n\ncolour: SAM 0 (dark blue) .. {vmax:.4f} rad (yellow); grey: not compared"
-    rec.log("/table", rr.TextDocument(f"```\n{text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
-    rec.flush()
-    rec.disconnect()
+        vmax = max(float(np.nanmax(c.sam.per_point)) if c.sam.n_points else 0.0 for c in result.comparisons)
+        for c in result.comparisons:
+            rec.log(f"/world/{c.mode}/sam", rr.Points3D(base.points, colors=sam_colours(c.sam.per_point, vmax=vmax),
+                                                        radii=0.002), static=True)
+        for s in result.scans:
+            tips, axes = _plan_arrows(s.recording)
+            if tips.size:
+                rec.log(f"/world/{s.mode}/viewpoints", rr.Arrows3D(origins=tips, vectors=axes), static=True)
+        text = format_ablation(table)
+        text += f"\n\ncolour: SAM 0 (dark blue) .. {vmax:.4f} rad (yellow); grey: not compared"
+        rec.log("/table", rr.TextDocument(f"```\n{text}\n```", media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def _plan_arrows(recording: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -177,27 +177,27 @@ def _write_view(path: Path, scene, wavelengths: np.ndarray, cases, footprints, t
     import rerun as rr
     import rerun.blueprint as rrb
 
+    from prospect_flow.viz.rrd_file import rrd_file
+
     blueprint = rrb.Blueprint(rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="footprints"),
                                              rrb.Spatial2DView(origin="/spectra", name="reflectance vs nm")),
                               collapse_panels=True)
     rec = rr.RecordingStream("prospect_flow_alignment")
-    rec.save(str(path), default_blueprint=blueprint)
-    palette = [(230, 230, 230), (160, 160, 160), (255, 170, 0), (0, 170, 255), (170, 0, 255)]
-    strip = np.column_stack([wavelengths, truth])
-    rec.log("/spectra/truth", rr.LineStrips2D([strip], colors=[(255, 0, 0)]), static=True)
-    for k, (case, fp) in enumerate(zip(cases, footprints, strict=True)):
-        name = "".join(ch for ch in case.label.replace(" ", "_").replace("°", "deg") if ch.isalnum() or ch == "_")
-        colour = palette[k % len(palette)]
-        rec.log(f"/spectra/{name}", rr.LineStrips2D([np.column_stack([wavelengths, case.reflectance])],
-                                                    colors=[colour]), static=True)
-        rec.log(f"/world/{name}/footprint", rr.Points3D(scene.points[fp.indices], colors=[colour], radii=0.0005),
+    with rrd_file(rec, path, blueprint=blueprint):
+        palette = [(230, 230, 230), (160, 160, 160), (255, 170, 0), (0, 170, 255), (170, 0, 255)]
+        strip = np.column_stack([wavelengths, truth])
+        rec.log("/spectra/truth", rr.LineStrips2D([strip], colors=[(255, 0, 0)]), static=True)
+        for k, (case, fp) in enumerate(zip(cases, footprints, strict=True)):
+            name = "".join(ch for ch in case.label.replace(" ", "_").replace("°", "deg") if ch.isalnum() or ch == "_")
+            colour = palette[k % len(palette)]
+            rec.log(f"/spectra/{name}", rr.LineStrips2D([np.column_stack([wavelengths, case.reflectance])],
+                                                        colors=[colour]), static=True)
+            rec.log(f"/world/{name}/footprint", rr.Points3D(scene.points[fp.indices], colors=[colour], radii=0.0005),
+                    static=True)
+            rec.log(f"/world/{name}/probe", rr.Arrows3D(origins=[case.tip], vectors=[case.axis * case.distance_m],
+                                                         colors=[colour]), static=True)
+        near = np.linalg.norm(scene.points[:, :2] - cases[0].tip[:2], axis=1) < 0.08
+        rgb = np.clip(scene.reflectance(np.flatnonzero(near))[:, [int(np.argmin(np.abs(wavelengths - nm)))
+                                                                  for nm in (650.0, 580.0, 520.0)]], 0, 1)
+        rec.log("/world/chart", rr.Points3D(scene.points[near], colors=(rgb * 255).astype(np.uint8), radii=0.0004),
                 static=True)
-        rec.log(f"/world/{name}/probe", rr.Arrows3D(origins=[case.tip], vectors=[case.axis * case.distance_m],
-                                                     colors=[colour]), static=True)
-    near = np.linalg.norm(scene.points[:, :2] - cases[0].tip[:2], axis=1) < 0.08
-    rgb = np.clip(scene.reflectance(np.flatnonzero(near))[:, [int(np.argmin(np.abs(wavelengths - nm)))
-                                                              for nm in (650.0, 580.0, 520.0)]], 0, 1)
-    rec.log("/world/chart", rr.Points3D(scene.points[near], colors=(rgb * 255).astype(np.uint8), radii=0.0004),
-            static=True)
-    rec.flush()
-    rec.disconnect()
