@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
@@ -21,25 +23,36 @@ def set_stamp(timestamp, stamp_ns: int) -> None:
 _RGBA = ("red", "green", "blue", "alpha")
 
 
-def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str, colors: np.ndarray | None = None
-                ) -> PointCloud:
-    """(N, 3) metres -> foxglove.PointCloud with float64 x, y, z (Foxglove and Rerun render it), and
-    with `colors` ((N, 3) uint8 RGB) uint8 red, green, blue, alpha fields (Foxglove's separate-field
-    RGBA colour mode)."""
+def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str, colors: np.ndarray | None = None,
+                fields: Mapping[str, np.ndarray] | None = None) -> PointCloud:
+    """(N, 3) metres -> foxglove.PointCloud with float64 x, y, z (Foxglove and Rerun render it); with
+    `colors` ((N, 3) uint8 RGB) uint8 red, green, blue, alpha fields (Foxglove's separate-field RGBA
+    colour mode); with `fields` (name -> (N,) values) a float32 field each, after them (Foxglove colours
+    a point by any of them)."""
     pts = np.ascontiguousarray(points, dtype="<f8")
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise MessageError(f"point cloud must be (N, 3), got {pts.shape}")
-    if colors is None:
-        data, stride = pts.tobytes(), 24
-    else:
+    layout = [("xyz", "<f8", 3)]
+    if colors is not None:
         rgb = np.asarray(colors)
         if rgb.shape != pts.shape or rgb.dtype != np.uint8:
             raise MessageError(f"point colours must be (N, 3) uint8 like the points {pts.shape}, got {rgb.dtype} "
                                f"{rgb.shape}")
-        packed = np.zeros(len(pts), dtype=[("xyz", "<f8", 3), ("rgba", "u1", 4)])
-        packed["xyz"], packed["rgba"][:, :3], packed["rgba"][:, 3] = pts, rgb, 255
-        data, stride = packed.tobytes(), 28
-    msg = PointCloud(frame_id=frame_id, point_stride=stride, data=data)
+        layout.append(("rgba", "u1", 4))
+    extra = dict(fields or {})
+    for name, values in extra.items():
+        if np.shape(values) != (len(pts),):
+            raise MessageError(f"point field {name!r} must be ({len(pts)},), got {np.shape(values)}")
+        if name in ("x", "y", "z", *_RGBA) or not name:
+            raise MessageError(f"point field name {name!r} is taken or empty")
+    layout += [(f"f{i}", "<f4") for i in range(len(extra))]
+    packed = np.zeros(len(pts), dtype=layout)
+    packed["xyz"] = pts
+    if colors is not None:
+        packed["rgba"][:, :3], packed["rgba"][:, 3] = rgb, 255
+    for i, values in enumerate(extra.values()):
+        packed[f"f{i}"] = np.asarray(values, dtype=np.float32)
+    msg = PointCloud(frame_id=frame_id, point_stride=packed.dtype.itemsize, data=packed.tobytes())
     set_stamp(msg.timestamp, stamp_ns)
     msg.pose.orientation.w = 1.0
     for i, name in enumerate("xyz"):
@@ -47,7 +60,21 @@ def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str, colors: np.
     if colors is not None:
         for i, name in enumerate(_RGBA):
             msg.fields.add(name=name, offset=24 + i, type=PackedElementField.UINT8)
+    for i, name in enumerate(extra):
+        msg.fields.add(name=name, offset=packed.dtype.fields[f"f{i}"][1], type=PackedElementField.FLOAT32)
     return msg
+
+
+def cloud_field(msg: PointCloud, name: str) -> np.ndarray:
+    """One float32 or float64 field of a foxglove.PointCloud as (N,) float64."""
+    fields = {f.name: f for f in msg.fields}
+    f = fields.get(name)
+    dtype = _TYPES.get(f.type) if f is not None else None
+    if dtype is None or msg.point_stride <= 0 or f.offset + np.dtype(dtype).itemsize > msg.point_stride:
+        raise MessageError(f"point cloud has no float field {name!r}")
+    n = len(msg.data) // msg.point_stride
+    raw = np.frombuffer(msg.data, dtype=np.uint8)[: n * msg.point_stride].reshape(n, msg.point_stride)
+    return raw[:, f.offset:f.offset + np.dtype(dtype).itemsize].copy().view(dtype)[:, 0].astype(np.float64)
 
 
 def cloud_colors(msg: PointCloud) -> np.ndarray | None:
