@@ -22,9 +22,25 @@ from prospect_flow.planning.motions import MotionConfig, Route, plan_route
 from prospect_flow.planning.preprocess import PreprocessConfig, PreprocessResult, preprocess
 from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
 from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.runtime.node import Node
 
 ERRORS = topics.NODE_ERROR.key_for("planner")
+
+
+# lengths in m: the UR3e reaches 0.5 m, so no distance the probe keeps or retreats is longer
+_BOUNDS = {
+    "voxel_m": Bound(1e-3, 1.0, positive=True, why="one viewpoint per voxel: the paper's are 1 and 5 cm"),
+    "scan_distance_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
+    # finer than the depth camera's ~1 mm noise only multiplies the points
+    "cloud_voxel_m": Bound(1e-4, 1.0, positive=True, why="a larger cell holds the whole scene"),
+    "crop_min_z_m": Bound(-10.0, 10.0, why="the scene is within metres of the arm base"),
+    "clearance_m": Bound(0, 0.1, why="the probe stands 3 cm from the surface: a wider margin leaves no viewpoint"),
+    "occupancy_resolution_m": Bound(1e-3, 0.1, positive=True, why="the platform's radius is 65 mm"),
+    "occupancy_behind_m": Bound(0, 0.5, why="no object on the table is deeper"),
+    "standoff_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
+}
+MAX_CELLS_BEHIND = 100  # cells filled behind every point seen: memory grows with the camera's points × this
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,15 +59,17 @@ class Params:
     standoff_m: float = 0.05  # the arm retreats this far along the probe axis before a transit
 
     def __post_init__(self) -> None:
-        for key in ("clearance_m", "occupancy_behind_m"):
-            if not (math.isfinite(getattr(self, key)) and getattr(self, key) >= 0):
-                raise ConfigError(f"{key}: must be ≥ 0 m, got {getattr(self, key)}")
+        modes = [m.value for m in PlanMode]
+        if self.mode not in modes:
+            raise ConfigError(f"mode: expected one of {', '.join(map(repr, modes))}, got {self.mode!r}")
         if self.order not in ("travel", "plan"):
             raise ConfigError(f"order: expected 'travel' or 'plan', got {self.order!r}")
-        if not (math.isfinite(self.standoff_m) and self.standoff_m > 0):
-            raise ConfigError(f"standoff_m: must be > 0 m, got {self.standoff_m}")
-        if not (math.isfinite(self.occupancy_resolution_m) and self.occupancy_resolution_m > 0):
-            raise ConfigError(f"occupancy_resolution_m: must be > 0 m, got {self.occupancy_resolution_m}")
+        check_bounds(self, _BOUNDS)
+        cells = self.occupancy_behind_m / self.occupancy_resolution_m
+        if cells > MAX_CELLS_BEHIND:
+            raise ConfigError(f"occupancy_behind_m: {self.occupancy_behind_m!r} m is {cells:.0f} cells of "
+                              f"occupancy_resolution_m behind every point seen, at most {MAX_CELLS_BEHIND} "
+                              "(memory): shorten it or coarsen the cells")
 
 
 def probe_rotation(axis: np.ndarray) -> np.ndarray:

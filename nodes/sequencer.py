@@ -46,6 +46,7 @@ from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.clock import NS_PER_S
+from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.runtime.node import Node
 
 KINEMATICS_ERRORS = topics.NODE_ERROR.key_for("kinematics")
@@ -61,6 +62,26 @@ def describe_contact(contact: pb.Contact) -> str:
     where = f" at viewpoint {h.viewpoint_index}" if h.HasField("viewpoint_index") else ""
     return (f"{contact.body} {contact.depth_m * 1e3:.1f} mm into the {contact.obstacle}{where} "
             f"during {_DURING.get(contact.during, 'a motion')}")
+
+
+_HOUR_S = 3600.0
+_HOUR_BEATS = 3600  # node heartbeats are 1 s apart
+_BOUNDS = {
+    # the spectrometer's own range is checked when the time is set (drivers, sim)
+    "integration_time_us": Bound(1, 3_600_000_000, why="one hour, the longest integration a driver accepts"),
+    "references": Bound(1, 1000, why="the paper takes the median of 10"),
+    "target_offset_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
+    "corrections": Bound(0, 10, why="each is a platform move and a ToF reading; 0: none"),
+    "timeout_s": Bound(hi=_HOUR_S, positive=True, why="one hour"),
+    "max_viewpoints": Bound(0, 100_000, why="a viewpoint takes seconds: 100 000 are days of scanning"),
+    "epsilon_m": Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"),
+    "heartbeat_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
+    "resume_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
+    "plan_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
+    "min_free_mb": Bound(0, 1024 * 1024, why="1 TiB: MiB, not bytes"),
+    "recorder_silent": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
+    "recorder_stalled": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,11 +107,12 @@ class Params:
     def __post_init__(self) -> None:
         if self.on_contact not in ON_CONTACT:
             raise ConfigError(f"on_contact: expected 'abort' or 'skip', got {self.on_contact!r}")
-        if not self.min_free_mb >= 0:
-            raise ConfigError(f"min_free_mb: must be >= 0 MiB, got {self.min_free_mb}")
-        for name in ("recorder_silent", "recorder_stalled", "heartbeat_timeout", "resume_timeout", "plan_timeout"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name}: must be >= 1 heartbeat, got {getattr(self, name)}")
+        check_bounds(self, _BOUNDS)
+        reference_s = self.references * self.integration_time_us / 1e6
+        if reference_s > self.timeout_s:  # the captures of a reference are one step: it would always time out
+            raise ConfigError(f"timeout_s: a reference of {self.references} captures of {self.integration_time_us} us "
+                              f"takes {reference_s:g} s, more than timeout_s ({self.timeout_s!r} s): raise timeout_s "
+                              "or lower references or integration_time_us")
 
 
 class StepFailed(Exception):

@@ -34,13 +34,23 @@ from prospect_flow.nodes.devices import (
     ToFLampHandler,
 )
 from prospect_flow.runtime.clock import ManualClock
+from prospect_flow.runtime.config import Bound
 from prospect_flow.runtime.node import Node
 from prospect_flow.sim.contact import Motion
+
+MIN_REALTIME = 0.01  # 100 wall seconds per sim second: slower, a scan takes days (and time.sleep overflows)
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
     realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
+
+    def __post_init__(self) -> None:
+        Bound(0, 1000.0, why="faster than that is no pacing: 0 runs as fast as possible").check(
+            "realtime", self.realtime)
+        if 0 < self.realtime < MIN_REALTIME:
+            raise ConfigError(f"realtime: 0 (as fast as possible) or at least {MIN_REALTIME} (sim seconds per wall "
+                              f"second), got {self.realtime!r}")
 
 
 # device -> what it publishes (its inputs are the keys of its handlers); the moving ones, their contacts

@@ -51,9 +51,9 @@ def test_the_recorder_watch_tells_silence_stalls_failures_and_a_full_disk():
 
 
 def test_the_lifeline_parameters_are_checked():
-    with pytest.raises(ConfigError, match="min_free_mb: must be >= 0"):
+    with pytest.raises(ConfigError, match="min_free_mb: must not be negative"):
         Params(min_free_mb=-1.0)
-    with pytest.raises(ConfigError, match="recorder_silent: must be >= 1"):
+    with pytest.raises(ConfigError, match="recorder_silent: must be at least 1"):
         Params(recorder_silent=0)
 
 

@@ -7,7 +7,8 @@ optionally ``base_anchor_z_m``, ``platform_anchor_z_m``). The physical limits: t
 misalignment at the horn and at the platform (``*_joint_max_misalignment_deg``), the platform pins'
 axes (``platform_joint_axes``, platform frame), the rods' radius (``rod_radius_m``) and the platform
 plate's (``platform_plate_radius_m``). A key left out is None here; :meth:`StewartGeometry.from_mapping`
-fills it with the published PROSPECT value.
+fills it with the published PROSPECT value. Every number given is bounded (``_BOUNDS``): lengths to a
+metre (the platform is a UR3e's end effector), angles to a turn.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from prospect_flow.kinematics.stewart.servos import (
     TICKS_PER_REV,
     ServoCalibration,
 )
-from prospect_flow.runtime.config import config_from_mapping, config_to_mapping
+from prospect_flow.runtime.config import Bound, config_from_mapping, config_to_mapping
 
 __all__ = ["SECTION", "ServoTable", "StewartTable", "read_stewart_table"]
 
@@ -50,6 +51,36 @@ _ANGLES = (
     "platform_joint_max_misalignment",
 )
 _MISALIGNMENTS = ("horn_joint_max_misalignment", "platform_joint_max_misalignment")
+
+# The platform is a UR3e's end effector (0.5 m reach, 3 kg payload): published horn 40 mm, rod 100 mm,
+# anchors on a 64 mm radius, so every length is bounded by a metre.
+_LENGTH = Bound(-1.0, 1.0, why="the platform is a UR3e's end effector")
+_BOUNDS = {
+    "horn_length_m": Bound(hi=1.0, positive=True, why="the platform is a UR3e's end effector: the horn is 40 mm"),
+    "rod_length_m": Bound(hi=1.0, positive=True, why="the platform is a UR3e's end effector: the rod is 100 mm"),
+    "servo_min_deg": Bound(-180.0, 180.0, why="half a servo turn"),
+    "servo_min_rad": Bound(-math.pi, math.pi, why="half a servo turn"),
+    "servo_max_deg": Bound(-180.0, 180.0, why="half a servo turn"),
+    "servo_max_rad": Bound(-math.pi, math.pi, why="half a servo turn"),
+    # z of the platform above the servo axes (the base frame's z points towards the platform)
+    "neutral_height_m": Bound(hi=2.0, positive=True, why="a horn and a rod of at most 1 m each"),
+    "base_radius_m": Bound(hi=1.0, positive=True, why="the platform is a UR3e's end effector"),
+    "platform_radius_m": Bound(hi=1.0, positive=True, why="the platform is a UR3e's end effector"),
+    "theta_b_deg": Bound(0, 120.0, why="the three anchor pairs are 120° apart"),
+    "theta_b_rad": Bound(0, 2.0 * math.pi / 3.0, why="the three anchor pairs are 2π/3 apart"),
+    "theta_p_deg": Bound(0, 120.0, why="the three anchor pairs are 120° apart"),
+    "theta_p_rad": Bound(0, 2.0 * math.pi / 3.0, why="the three anchor pairs are 2π/3 apart"),
+    "base_anchor_z_m": _LENGTH,
+    "platform_anchor_z_m": _LENGTH,
+    "rod_radius_m": Bound(0, 0.1, why="the M3 rods are 2.5 mm"),
+    "platform_plate_radius_m": Bound(0, 1.0, why="the platform is a UR3e's end effector"),
+}
+_ELEMENT_BOUNDS = {  # every value of these lists
+    "base_anchors_m": _LENGTH,
+    "platform_anchors_m": _LENGTH,
+    "beta_deg": Bound(-360.0, 360.0, why="one turn"),
+    "beta_rad": Bound(-2.0 * math.pi, 2.0 * math.pi, why="one turn"),
+}
 
 
 def _shown(value: object) -> object:
@@ -149,6 +180,13 @@ class StewartTable:
         for i, axis in enumerate(self.platform_joint_axes or ()):
             if not any(axis):
                 raise ConfigError(f"platform_joint_axes[{i}]: expected a non-zero direction, got {list(axis)!r}")
+        for name, bound in _BOUNDS.items():
+            value = getattr(self, name)
+            if value is not None:
+                bound.check(name, value)
+        for name, bound in _ELEMENT_BOUNDS.items():
+            for index, value in _elements(getattr(self, name)):
+                bound.check(f"{name}{index}", value)
         explicit = self._given(_EXPLICIT_KEYS)
         parametric = self._given(_PARAMETRIC_KEYS)
         z_keys = self._given(_ANCHOR_Z_KEYS)
@@ -212,6 +250,15 @@ class StewartTable:
     def to_mapping(self) -> dict:
         """The table as plain TOML-ready values (keys left out where None)."""
         return config_to_mapping(self)
+
+
+def _elements(values: tuple | None, index: str = "") -> typing.Iterator[tuple[str, float]]:
+    """("[i][j]", value) for every number of a (nested) tuple of numbers; none for None."""
+    for i, value in enumerate(values or ()):
+        if isinstance(value, tuple):
+            yield from _elements(value, f"{index}[{i}]")
+        else:
+            yield f"{index}[{i}]", value
 
 
 def _radians(deg: float | None, rad: float | None) -> float | None:

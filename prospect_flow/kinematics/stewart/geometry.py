@@ -132,6 +132,7 @@ class StewartGeometry:
             raise KinematicsError(f"neutral height must be finite, got {self.neutral_height}")
         else:
             object.__setattr__(self, "neutral_height", float(self.neutral_height))
+            self._check_neutral_reach()
         if self.servos is None:
             object.__setattr__(self, "servos", ServoCalibration.for_window(self.servo_min, self.servo_max))
         self._check_limits()
@@ -157,6 +158,22 @@ class StewartGeometry:
             if not (math.isfinite(value) and value >= 0.0):
                 raise KinematicsError(f"{name} must be a finite radius >= 0 m, got {value}")
             object.__setattr__(self, name, value)
+
+    def _check_neutral_reach(self) -> None:
+        """A given neutral height: above the servo axes, and within reach of every leg (a leg's anchors
+        can be no farther apart than horn + rod, no nearer than |rod - horn|); all failing legs named."""
+        h = self.neutral_height
+        if not h > 0:
+            raise KinematicsError(f"neutral height must be above the servo axes (> 0 m), got {h}")
+        spans = np.linalg.norm(self.platform_anchors + (0.0, 0.0, h) - self.base_anchors, axis=-1)
+        lo, hi = abs(self.rod_length - self.horn_length), self.rod_length + self.horn_length
+        out = np.flatnonzero((spans < lo) | (spans > hi))
+        if out.size:
+            raise KinematicsError(
+                f"neutral height {h:g} m is out of reach of legs {(out + 1).tolist()}: their anchors would be "
+                f"{', '.join(f'{d * 1e3:.1f}' for d in spans[out])} mm apart, a horn and rod span "
+                f"{lo * 1e3:.1f}..{hi * 1e3:.1f} mm"
+            )
 
     def _horns_horizontal_height(self) -> float:
         tips = self.base_anchors + self.horn_length * np.stack(
