@@ -73,8 +73,10 @@ def reprocess_recording(
     *,
     overrides: Mapping[str, Mapping[str, str]] | None = None,
     seed: int | None = None,
+    force: bool = True,
 ) -> Reprocessed:
-    """Rebuild `names` from the scan document `src` holds (plus `--set` overrides) and reprocess."""
+    """Rebuild `names` from the scan document `src` holds (plus `--set` overrides) and reprocess into `dst`
+    (an existing one is replaced unless `force` is False)."""
     with RecordingReader(src) as reader:
         doc = document_from_recording(reader.metadata(), source=str(src))
     missing = [n for n in names if n not in doc.names()]
@@ -83,4 +85,4 @@ def reprocess_recording(
                           f"(nodes: {', '.join(doc.names())})")
     doc = doc.with_overrides(overrides).resolved() if overrides else doc
     specs = node_specs(doc, names, seed=seed)
-    return Reprocessed(reprocess(src, dst, specs, metadata=doc.metadata()), doc)
+    return Reprocessed(reprocess(src, dst, specs, metadata=doc.metadata(), force=force), doc)

@@ -26,13 +26,27 @@ def to_ndarray(array: np.ndarray, out: pb.NdArray | None = None) -> pb.NdArray:
     return msg
 
 
-def from_ndarray(msg: pb.NdArray) -> np.ndarray:
-    """Unpack an NdArray (a read-only view on the message bytes is copied to a writable array)."""
+MAX_ARRAY_ELEMENTS = 1 << 28  # 2 GiB of float64: more than any message of this project carries
+MAX_ARRAY_DIMS = 32
+
+
+def from_ndarray(msg: pb.NdArray, *, max_elements: int = MAX_ARRAY_ELEMENTS) -> np.ndarray:
+    """Unpack an NdArray (a read-only view on the message bytes is copied to a writable array).
+
+    The shape is checked before anything is allocated: its element count (exact, never wrapping)
+    must be what the payload holds and at most `max_elements`."""
     if msg.dtype not in _ALLOWED:
         raise MessageError(f"NdArray has unsupported dtype {msg.dtype!r}")
     dtype = np.dtype(msg.dtype)
     shape = tuple(int(s) for s in msg.shape)
-    expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if len(shape) > MAX_ARRAY_DIMS:
+        raise MessageError(f"NdArray has {len(shape)} dimensions, at most {MAX_ARRAY_DIMS} are supported")
+    count = 1
+    for s in shape:
+        count *= s  # Python ints: [2**32, 2**32] is 2**64 elements, not 0
+    if count > max_elements:
+        raise MessageError(f"NdArray shape {list(shape)} holds {count} elements, over the limit of {max_elements}")
+    expected = count * dtype.itemsize
     if len(msg.data) != expected:
         raise MessageError(f"NdArray holds {len(msg.data)} bytes, shape {shape} of {msg.dtype} needs {expected}")
     return np.frombuffer(msg.data, dtype=dtype).reshape(shape).copy()

@@ -20,6 +20,7 @@ from prospect_flow.runtime import topics
 from prospect_flow.runtime.bus.base import Envelope, LiveBus
 from prospect_flow.runtime.bus.inprocess import InProcessBus
 from prospect_flow.runtime.node import NodeSpec, params_as_strings
+from prospect_flow.runtime.outputs import atomic_output, check_output, same_file
 from prospect_flow.runtime.recording.reader import RecordingReader
 from prospect_flow.runtime.recording.writer import McapWriter
 
@@ -45,14 +46,17 @@ def reprocess(
     specs: Sequence[NodeSpec],
     *,
     metadata: Mapping[str, Mapping[str, str]] | None = None,
+    force: bool = True,
 ) -> ReprocessResult:
     """Feed the recorded inputs of `specs` to fresh instances; write inputs and outputs to `dst`.
 
     `metadata` (e.g. the document the nodes were built from) is written into `dst` with a
-    `prospect.replay` record naming the nodes, their seeds and parameters."""
+    `prospect.replay` record naming the nodes, their seeds and parameters. `dst` appears only when
+    complete (runtime.outputs); an existing one is replaced unless `force` is False (the CLI's default)."""
     src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise ReplayError("replay --out must differ from the input recording")
+    if same_file(src, dst):  # a hard link or a symlink to it too
+        raise ReplayError(f"replay --out {dst} is the same file as the input {src}; give a different path")
+    check_output(dst, inputs=[src], force=force)
     if not specs:
         raise ReplayError("no nodes to reprocess")
     bus = InProcessBus()
@@ -72,7 +76,9 @@ def reprocess(
             **{f"{s.name}.{k}": v for s in specs for k, v in params_as_strings(s.params).items()},
         }
     }
-    with RecordingReader(src) as reader, McapWriter(dst, flush_interval_s=None, metadata=metadata) as out:
+    with (RecordingReader(src) as reader, atomic_output(dst, inputs=[src], force=force) as tmp,
+          McapWriter(tmp, flush_interval_s=None, metadata=metadata) as out):
+        reader.require_catalogue_types()
         for rec in reader.messages():
             env = rec.envelope
             if any(topics.intersects(p, env.topic) for p in outputs):
@@ -109,6 +115,7 @@ def verify(recorded: str | Path, replayed: str | Path, patterns: Sequence[str]) 
     def streams(path: Path) -> dict[str, list[Envelope]]:
         out: dict[str, list[Envelope]] = {}
         with RecordingReader(path) as reader:
+            reader.require_catalogue_types()
             for rec in reader.messages(patterns):
                 out.setdefault(rec.topic, []).append(rec.envelope)
         return out
@@ -169,10 +176,12 @@ def play(
     result = PlayResult()
     announced: set[str] = set()
     with RecordingReader(src) as reader:
-        if not reader.summary.statistics or not reader.summary.statistics.message_count:
+        reader.require_catalogue_types()
+        statistics = reader.statistics()
+        if not statistics.message_count:
             raise RecordingError(f"{src} holds no messages")
         has_clock = topics.CLOCK.key in reader.topics
-        t_first = reader.summary.statistics.message_start_time
+        t_first = statistics.message_start_time
         while True:
             wall0 = time.monotonic_ns()
             t0 = t_first + int(start_s * 1e9)

@@ -11,6 +11,7 @@ and `viewpoint` (the viewpoint index a message carries).
 from __future__ import annotations
 
 import hashlib
+import sys
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from prospect_flow import topics
+from prospect_flow.errors import MessageError, RecordingError
 from prospect_flow.messages import from_ndarray, pb, repeated_array
 from prospect_flow.messages.geometry import cloud_points, from_pose
+from prospect_flow.runtime.outputs import check_output, write_atomic
 from prospect_flow.runtime.recording.reader import RecordingReader
 
 PSEUDO_RGB_NM = (650.0, 580.0, 520.0)  # bands shown as red, green, blue
@@ -32,6 +35,8 @@ class ViewStats:
     """What was logged, per entity path: tests read the .rrd back and compare."""
 
     logged: dict[str, int] = field(default_factory=dict)
+    skipped: int = 0  # messages that did not decode or hold impossible values (e.g. an NdArray's shape)
+    first_skipped: str = ""
 
     def count(self, entity: str) -> None:
         self.logged[entity] = self.logged.get(entity, 0) + 1
@@ -173,31 +178,64 @@ def _handlers(log: _Logger) -> list[tuple[str, Callable]]:
     ]
 
 
-def build_view(mcap: str | Path, rrd: str | Path | None = None, *, spawn: bool = False) -> ViewStats:
-    """Log a recording to Rerun: into `rrd` (a file), or a spawned viewer."""
+def _messages(reader: RecordingReader, stream):
+    """The recording's messages; on a read error the unread Rerun stream is dropped quietly."""
+    try:
+        yield from reader.messages()
+    except RecordingError:
+        if stream is not None:
+            stream.read(flush=True)
+        raise
+
+
+def build_view(mcap: str | Path, rrd: str | Path | None = None, *, spawn: bool = False,
+               force: bool = True) -> ViewStats:
+    """Log a recording to Rerun: into `rrd` (a file, written when complete; an existing one is replaced
+    unless `force` is False), or a spawned viewer."""
     import rerun as rr
 
     mcap = Path(mcap)
+    reader = RecordingReader(mcap)  # a file refused (corrupt, over a limit, mistyped) fails before Rerun starts
+    try:
+        reader.require_catalogue_types()
+    except RecordingError:
+        reader.close()
+        raise
     digest = hashlib.sha256(mcap.name.encode()).digest()[:16]
     rec = rr.RecordingStream("prospect_flow", recording_id=uuid.UUID(bytes=digest))
+    stream = None
     if rrd is not None:
-        rec.save(str(rrd), default_blueprint=blueprint())
+        # Encoded in memory and written by us: Rerun's own file sink (rec.save) hangs in flush() when a
+        # write fails (a full disk) and leaves a partial file; an OSError here is one line.
+        check_output(rrd, inputs=[mcap], force=force)
+        stream = rr.binary_stream(recording=rec)
+        rec.send_blueprint(blueprint(), make_active=False, make_default=True)
     elif spawn:
         rec.spawn(default_blueprint=blueprint())
     log = _Logger(rec)
     handlers = _handlers(log)
-    with RecordingReader(mcap) as reader:
-        for recd in reader.messages():
+    with reader:
+        for recd in _messages(reader, stream):
             env = recd.envelope
             handler = next((h for pattern, h in handlers if topics.intersects(pattern, env.topic)), None)
             if handler is None:
                 continue
-            msg = env.decode()
-            rec.set_time("sim_time", duration=np.timedelta64(env.stamp_ns, "ns"))
-            header = getattr(msg, "header", None)
-            if header is not None and header.HasField("viewpoint_index"):
-                rec.set_time("viewpoint", sequence=header.viewpoint_index)
-            handler(msg)
+            try:
+                msg = env.decode()
+                rec.set_time("sim_time", duration=np.timedelta64(env.stamp_ns, "ns"))
+                header = getattr(msg, "header", None)
+                if header is not None and header.HasField("viewpoint_index"):
+                    rec.set_time("viewpoint", sequence=header.viewpoint_index)
+                handler(msg)
+            except MessageError as e:  # one bad message is skipped and counted, never the whole view
+                log.stats.skipped += 1
+                log.stats.first_skipped = log.stats.first_skipped or str(e)
+    if log.stats.skipped:
+        print(f"prospect: warning: view skipped {log.stats.skipped} message(s) it could not show "
+              f"(first: {log.stats.first_skipped})", file=sys.stderr)
+    if stream is not None:
+        write_atomic(rrd, stream.read(flush=True) or b"", inputs=[mcap], force=force)
+        return log.stats
     rec.flush()
     rec.disconnect()
     return log.stats

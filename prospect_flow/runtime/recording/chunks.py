@@ -35,7 +35,10 @@ _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, unc
 
 
 class ChunkedWriter:
-    """Append-only MCAP writer: zstd chunks with message indexes and a full summary on `finish`."""
+    """Append-only MCAP writer: zstd chunks with message indexes and a full summary on `finish`.
+
+    It only calls `stream.write`; the caller decides when bytes reach the file, and after a failed
+    write `rollback` forgets what did not, so the summary then written describes the file as it is."""
 
     def __init__(self, stream: BinaryIO, *, chunk_size: int, profile: str, library: str, level: int = 1) -> None:
         self._out = stream
@@ -45,6 +48,7 @@ class ChunkedWriter:
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_counts: list[dict[int, int]] = []  # messages per channel in each chunk, for rollback
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)
         self._message_count = 0
@@ -85,7 +89,13 @@ class ChunkedWriter:
         record.write(rb)
         self._emit(rb.end())
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+    @property
+    def position(self) -> int:
+        """File offset of the next byte this writer emits."""
+        return self._pos
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> bool:
+        """Append a message to the open chunk; True when that closed (and emitted) the chunk."""
         buf = self._buf
         index = self._index[channel_id]
         index.append(log_time)
@@ -99,19 +109,22 @@ class ChunkedWriter:
             self._chunk_end = log_time
         if len(buf) >= self._chunk_size:
             self.finish_chunk()
+            return True
+        return False
 
     def finish_chunk(self) -> None:
         """Compress and write the open chunk and its message indexes."""
         if not self._index:
             return
-        raw = bytes(self._buf)
+        raw = self._buf
         packed = self._zstd.compress(raw)
         start, end = self._chunk_start or 0, self._chunk_end
         compression = b"zstd"
         body_len = 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(packed)
         chunk_offset = self._pos
         head = _CHUNK_HEAD.pack(Opcode.CHUNK, body_len, start, end, len(raw), zlib.crc32(raw))
-        self._emit(head + struct.pack("<I", len(compression)) + compression + struct.pack("<Q", len(packed)) + packed)
+        self._emit(head + struct.pack("<I", len(compression)) + compression + struct.pack("<Q", len(packed)))
+        self._emit(packed)
         chunk_length = self._pos - chunk_offset
         offsets = {}
         parts = []
@@ -126,8 +139,9 @@ class ChunkedWriter:
             chunk_length=chunk_length, message_index_offsets=offsets, message_index_length=self._pos - index_start,
             compression="zstd", compressed_size=len(packed), uncompressed_size=len(raw),
         ))
-        n = sum(len(f) // 2 for f in self._index.values())
-        self._message_count += n
+        per_channel = {channel_id: len(flat) // 2 for channel_id, flat in self._index.items()}
+        self._chunk_counts.append(per_channel)
+        self._message_count += sum(per_channel.values())
         self._start = start if self._start is None else min(self._start, start)
         self._end = max(self._end, end)
         self._reset_chunk()
@@ -139,13 +153,36 @@ class ChunkedWriter:
         self._metadata_indexes.append(MetadataIndex(offset=self._pos, length=len(record), name=name))
         self._emit(record)
 
-    def finish(self) -> None:
+    def rollback(self, pos: int) -> None:
+        """Forget everything emitted at or after file offset `pos` (a write that did not reach the
+        file), and the open chunk: their chunks, metadata and messages leave the summary."""
+        keep = [i for i, c in enumerate(self._chunk_indexes) if c.chunk_start_offset < pos]
+        self._chunk_indexes = [self._chunk_indexes[i] for i in keep]
+        self._chunk_counts = [self._chunk_counts[i] for i in keep]
+        self._metadata_indexes = [m for m in self._metadata_indexes if m.offset < pos]
+        self._counts = defaultdict(int)
+        for per_channel in self._chunk_counts:
+            for channel_id, n in per_channel.items():
+                self._counts[channel_id] += n
+        self._message_count = sum(self._counts.values())
+        self._start = min((c.message_start_time for c in self._chunk_indexes), default=None)
+        self._end = max((c.message_end_time for c in self._chunk_indexes), default=0)
+        self._pos = pos
+        self._reset_chunk()
+
+    def finish(self, *, summary: bool = True) -> None:
         """Close the last chunk; write the data end, the summary (schemas, channels, statistics,
-        chunk and metadata indexes, summary offsets), the footer and the closing magic."""
+        chunk and metadata indexes, summary offsets), the footer and the closing magic. Without
+        `summary`, a footer that points to none (50 bytes: still a complete MCAP file)."""
         self.finish_chunk()
         rb = RecordBuilder()
         DataEnd(data_section_crc=0).write(rb)
         self._emit(rb.end())
+        if not summary:
+            rb = RecordBuilder()
+            Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(rb)
+            self._emit(rb.end() + MAGIC)
+            return
         summary_start = self._pos
         rb = RecordBuilder()
         offsets: list[SummaryOffset] = []

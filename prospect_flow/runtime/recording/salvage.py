@@ -1,6 +1,16 @@
-"""Read an MCAP file record by record without trusting its summary: the engine of `recover`, and of
-`info` on a file that has no footer. A truncated tail or a corrupt chunk is skipped and reported;
-every complete, intact chunk is kept."""
+"""Bounded MCAP record reading: the layer under RecordingReader, `info` and `recover`.
+
+Nothing a file says is trusted to size an allocation. A record's length must fit in what is left of
+its file, section or chunk; length prefixes of strings, maps and byte fields must fit in their
+record; a chunk is inflated as a stream capped at the size its header claims, and that claim must be
+under `ReadLimits.max_chunk_bytes`; records loaded outside chunks are capped by
+`ReadLimits.max_record_bytes`. What breaks a bound is a `ValueError` (`LimitExceeded` for a limit),
+which the readers turn into one line.
+
+`salvage` reads a file record by record without trusting its summary: the engine of `recover`, and
+of `info` on a file that has no footer. A truncated tail or a corrupt chunk is skipped and reported;
+every complete, intact chunk is kept.
+"""
 
 from __future__ import annotations
 
@@ -13,13 +23,52 @@ from pathlib import Path
 
 import zstandard
 from mcap.opcode import Opcode
+from mcap.records import (
+    AttachmentIndex,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    MetadataIndex,
+    Statistics,
+    SummaryOffset,
+)
 
 from prospect_flow.errors import RecordingError
 
 MAGIC = b"\x89MCAP0\r\n"
-MAX_CHUNK_UNCOMPRESSED = 1 << 31  # refuse absurd sizes from bit flips instead of allocating them
+RECORD_HEAD = 9  # opcode u8 + length u64
+FOOTER_RECORD = RECORD_HEAD + 20
+MiB = 1 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class ReadLimits:
+    """What one file may make a reader allocate, in bytes; a file over a limit is refused in one line.
+
+    The defaults hold the recorder's own files (4 MiB chunks, a single message of a few hundred MB in
+    a chunk of its own) with room to spare, and bound the memory `check`, `replay`, `view` and `info`
+    use on a crafted file to about one chunk."""
+
+    max_chunk_bytes: int = 512 * MiB  # one chunk, inflated (and so any message inside it)
+    max_record_bytes: int = 512 * MiB  # one record loaded outside a chunk (message, schema, metadata)
+    max_summary_bytes: int = 64 * MiB  # the summary section (indexes, statistics, repeated channels)
+
+    def __post_init__(self) -> None:
+        for name in ("max_chunk_bytes", "max_record_bytes", "max_summary_bytes"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ReadLimits.{name} must be positive")
+
+
+DEFAULT_LIMITS = ReadLimits()
+
+
+class LimitExceeded(ValueError):
+    """A size a file claims is over a ReadLimits bound (not necessarily corruption)."""
+
 
 _U64 = struct.Struct("<Q")
+_HEAD = struct.Struct("<BQ")
 _CHUNK_HEAD = struct.Struct("<QQQI")  # start, end, uncompressed size, crc
 _MSG_HEAD = struct.Struct("<HIQQ")  # channel, sequence, log time, publish time
 
@@ -56,6 +105,223 @@ class MetadataRec:
     metadata: dict[str, str]
 
 
+@dataclass(frozen=True, slots=True)
+class AttachmentRec:
+    """An attachment's header (its data is never loaded to list it)."""
+
+    name: str
+    media_type: str
+    log_time: int
+    create_time: int
+    size_bytes: int
+
+
+class _Buf:
+    """Bounded little-endian reads; any overrun is a ValueError the caller treats as corruption."""
+
+    __slots__ = ("b", "p", "end")
+
+    def __init__(self, b, p: int = 0, end: int | None = None) -> None:
+        self.b, self.p, self.end = b, p, len(b) if end is None else end
+
+    def take(self, n: int) -> bytes:
+        if n < 0 or self.p + n > self.end:
+            raise ValueError("record overruns its bounds")
+        out = bytes(self.b[self.p:self.p + n])
+        self.p += n
+        return out
+
+    def skip(self, n: int) -> None:
+        if n < 0 or self.p + n > self.end:
+            raise ValueError("record overruns its bounds")
+        self.p += n
+
+    def u8(self) -> int:
+        return self.take(1)[0]
+
+    def u16(self) -> int:
+        return struct.unpack("<H", self.take(2))[0]
+
+    def u32(self) -> int:
+        return struct.unpack("<I", self.take(4))[0]
+
+    def u64(self) -> int:
+        return _U64.unpack(self.take(8))[0]
+
+    def string(self) -> str:
+        return self.take(self.u32()).decode("utf-8")
+
+    def _map_end(self) -> int:
+        n = self.u32()
+        end = self.p + n
+        if end > self.end:
+            raise ValueError("map overruns its record")
+        return end
+
+    def str_map(self) -> dict[str, str]:
+        end = self._map_end()
+        out = {}
+        while self.p < end:
+            k = self.string()
+            out[k] = self.string()
+        if self.p != end:
+            raise ValueError("map entry overruns its map")
+        return out
+
+    def u16_u64_map(self) -> dict[int, int]:
+        end = self._map_end()
+        out = {}
+        while self.p < end:
+            k = self.u16()
+            out[k] = self.u64()
+        if self.p != end:
+            raise ValueError("map entry overruns its map")
+        return out
+
+
+def parse_record(op: int, body: _Buf, length: int):
+    """The record `op` whose body `body` holds (`length` bytes; extra bytes at its end are ignored, as
+    the spec asks), or None for a record type the readers do not use."""
+    if op == Opcode.MESSAGE:
+        if length < _MSG_HEAD.size:
+            raise ValueError("message record too short")
+        cid, seq, log, pub = _MSG_HEAD.unpack(body.take(_MSG_HEAD.size))
+        return MessageRec(cid, seq, log, pub, body.take(length - _MSG_HEAD.size))
+    if op == Opcode.SCHEMA:
+        sid = body.u16()
+        name, enc = body.string(), body.string()
+        return SchemaRec(sid, name, enc, body.take(body.u32()))
+    if op == Opcode.CHANNEL:
+        cid, sid = body.u16(), body.u16()
+        topic, enc = body.string(), body.string()
+        return ChannelRec(cid, sid, topic, enc, body.str_map())
+    if op == Opcode.METADATA:
+        return MetadataRec(body.string(), body.str_map())
+    if op == Opcode.ATTACHMENT:
+        log, create = body.u64(), body.u64()
+        name, media = body.string(), body.string()
+        size = body.u64()
+        body.skip(size)
+        return AttachmentRec(name, media, log, create, size)
+    if op == Opcode.HEADER:
+        return Header(profile=body.string(), library=body.string())
+    if op == Opcode.FOOTER:
+        return Footer(summary_start=body.u64(), summary_offset_start=body.u64(), summary_crc=body.u32())
+    if op == Opcode.DATA_END:
+        return DataEnd(data_section_crc=body.u32())
+    if op == Opcode.STATISTICS:
+        return Statistics(
+            message_count=body.u64(), schema_count=body.u16(), channel_count=body.u32(),
+            attachment_count=body.u32(), metadata_count=body.u32(), chunk_count=body.u32(),
+            message_start_time=body.u64(), message_end_time=body.u64(), channel_message_counts=body.u16_u64_map(),
+        )
+    if op == Opcode.CHUNK_INDEX:
+        return ChunkIndex(
+            message_start_time=body.u64(), message_end_time=body.u64(), chunk_start_offset=body.u64(),
+            chunk_length=body.u64(), message_index_offsets=body.u16_u64_map(), message_index_length=body.u64(),
+            compression=body.string(), compressed_size=body.u64(), uncompressed_size=body.u64(),
+        )
+    if op == Opcode.METADATA_INDEX:
+        return MetadataIndex(offset=body.u64(), length=body.u64(), name=body.string())
+    if op == Opcode.ATTACHMENT_INDEX:
+        return AttachmentIndex(offset=body.u64(), length=body.u64(), log_time=body.u64(), create_time=body.u64(),
+                               data_size=body.u64(), name=body.string(), media_type=body.string())
+    if op == Opcode.SUMMARY_OFFSET:
+        return SummaryOffset(group_opcode=body.u8(), group_start=body.u64(), group_length=body.u64())
+    return None
+
+
+def records_in(buf, start: int, end: int) -> Iterator[tuple[int, int, int]]:
+    """(opcode, body start, body end) of each record in buf[start:end]; a record overrunning `end` is a
+    ValueError."""
+    p = start
+    while p < end:
+        if p + RECORD_HEAD > end:
+            raise ValueError(f"record header at offset {p} overruns its section")
+        op, n = _HEAD.unpack_from(buf, p)
+        body_end = p + RECORD_HEAD + n
+        if body_end > end:
+            raise ValueError(f"record at offset {p} claims {n} bytes, past the end of its section")
+        yield op, p + RECORD_HEAD, body_end
+        p = body_end
+
+
+def decompress(compression: str, data, size: int) -> bytes | bytearray:
+    """`data` inflated to exactly `size` bytes, as a capped stream: output past `size` is never made."""
+    if compression == "":
+        if len(data) != size:
+            raise ValueError(f"uncompressed chunk holds {len(data)} bytes, its header says {size}")
+        return bytes(data)
+    out = bytearray(size)
+    if compression == "zstd":
+        view, n = memoryview(out), 0
+        with zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=True) as reader:
+            while n < size:
+                k = reader.readinto(view[n:])
+                if not k:
+                    break
+                n += k
+            more = reader.read(1)
+    elif compression == "lz4":
+        import lz4.frame
+
+        d = lz4.frame.LZ4FrameDecompressor()
+        got = d.decompress(data, max_length=size)
+        n = len(got)
+        out[:n] = got
+        more = b"" if d.needs_input else d.decompress(b"", max_length=1)
+    else:
+        raise ValueError(f"unknown chunk compression {compression!r}")
+    if n < size:
+        raise ValueError(f"chunk inflates to {n} bytes, its header says {size}")
+    if more:
+        raise ValueError(f"chunk inflates past the {size} bytes its header says")
+    return out
+
+
+def chunk_header(body: _Buf, limits: ReadLimits) -> tuple[int, int, int, int, str, int]:
+    """(start, end, uncompressed size, crc, compression, compressed size) of a chunk, checked against
+    `limits`; `body` is left at the compressed data."""
+    start, end, usize, crc = _CHUNK_HEAD.unpack(body.take(_CHUNK_HEAD.size))
+    compression = body.string()
+    csize = body.u64()
+    if usize > limits.max_chunk_bytes:
+        raise LimitExceeded(f"a chunk claims {usize} bytes uncompressed, over the {limits.max_chunk_bytes}-byte "
+                            "limit (ReadLimits.max_chunk_bytes)")
+    if csize > body.end - body.p:
+        raise ValueError(f"chunk data ({csize} bytes) overruns its record")
+    return start, end, usize, crc, compression, csize
+
+
+def inflate_chunk(body: _Buf, limits: ReadLimits) -> tuple[int, int, bytes | bytearray]:
+    """(start, end, the chunk's records as bytes), checked: sizes, inflation cap, CRC."""
+    start, end, usize, crc, compression, csize = chunk_header(body, limits)
+    data = memoryview(body.b)[body.p:body.p + csize]
+    try:
+        raw = decompress(compression, data, usize)
+    except zstandard.ZstdError as e:
+        raise ValueError(f"chunk does not inflate ({e})") from None
+    except RuntimeError as e:  # lz4
+        raise ValueError(f"chunk does not inflate ({e})") from None
+    finally:
+        data.release()
+    if crc and zlib.crc32(raw) != crc:
+        raise ValueError("chunk CRC mismatch")
+    return start, end, raw
+
+
+def chunk_records(raw) -> list:
+    """SchemaRec, ChannelRec and MessageRec inside an inflated chunk, in order."""
+    out = []
+    for op, b, e in records_in(raw, 0, len(raw)):
+        if op in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+            out.append(parse_record(op, _Buf(raw, b, e), e - b))
+    return out
+
+
+_DAMAGE = (ValueError, UnicodeDecodeError, struct.error)
+
+
 @dataclass
 class SalvageReport:
     path: Path
@@ -90,100 +356,13 @@ class SalvageReport:
         return "; ".join(parts)
 
 
-class _Buf:
-    """Bounded little-endian reads; any overrun is a ValueError the caller treats as corruption."""
-
-    __slots__ = ("b", "p", "end")
-
-    def __init__(self, b, p: int = 0, end: int | None = None) -> None:
-        self.b, self.p, self.end = b, p, len(b) if end is None else end
-
-    def take(self, n: int) -> bytes:
-        if n < 0 or self.p + n > self.end:
-            raise ValueError("record overruns its bounds")
-        out = bytes(self.b[self.p:self.p + n])
-        self.p += n
-        return out
-
-    def u16(self) -> int:
-        return struct.unpack("<H", self.take(2))[0]
-
-    def u32(self) -> int:
-        return struct.unpack("<I", self.take(4))[0]
-
-    def u64(self) -> int:
-        return _U64.unpack(self.take(8))[0]
-
-    def string(self) -> str:
-        return self.take(self.u32()).decode("utf-8")
-
-    def str_map(self) -> dict[str, str]:
-        end = self.p + self.u32()
-        if end > self.end:
-            raise ValueError("map overruns its record")
-        out = {}
-        while self.p < end:
-            k = self.string()
-            out[k] = self.string()
-        return out
-
-
-def _parse(op: int, body: _Buf, length: int):
-    if op == Opcode.SCHEMA:
-        sid = body.u16()
-        name, enc = body.string(), body.string()
-        return SchemaRec(sid, name, enc, body.take(body.u32()))
-    if op == Opcode.CHANNEL:
-        cid, sid = body.u16(), body.u16()
-        topic, enc = body.string(), body.string()
-        return ChannelRec(cid, sid, topic, enc, body.str_map())
-    if op == Opcode.MESSAGE:
-        if length < _MSG_HEAD.size:
-            raise ValueError("message record too short")
-        cid, seq, log, pub = _MSG_HEAD.unpack(body.take(_MSG_HEAD.size))
-        return MessageRec(cid, seq, log, pub, body.take(length - _MSG_HEAD.size))
-    if op == Opcode.METADATA:
-        return MetadataRec(body.string(), body.str_map())
-    return None
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unknown chunk compression {compression!r}")
-
-
-def _chunk_records(body: _Buf, report: SalvageReport):
-    start, end, usize, crc = _CHUNK_HEAD.unpack(body.take(_CHUNK_HEAD.size))
+def _chunk_records(body: _Buf, report: SalvageReport, limits: ReadLimits):
+    start = end = 0
+    if body.end - body.p >= _CHUNK_HEAD.size:
+        start, end = _CHUNK_HEAD.unpack_from(body.b, body.p)[:2]
     try:
-        compression = body.string()
-        data = body.take(body.u64())
-        if usize > MAX_CHUNK_UNCOMPRESSED:
-            raise ValueError(f"chunk claims {usize} uncompressed bytes")
-        raw = _decompress(compression, data, usize)
-        if len(raw) != usize:
-            raise ValueError(f"chunk decompressed to {len(raw)} bytes, header says {usize}")
-        if crc and zlib.crc32(raw) != crc:
-            raise ValueError("chunk CRC mismatch")
-        records = []
-        inner = _Buf(raw)
-        while inner.p < inner.end:
-            op = inner.take(1)[0]
-            n = inner.u64()
-            rec_end = inner.p + n
-            if rec_end > inner.end:
-                raise ValueError("record inside chunk overruns it")
-            rec = _parse(op, _Buf(raw, inner.p, rec_end), n)
-            inner.p = rec_end
-            if rec is not None:
-                records.append(rec)
-    except (ValueError, UnicodeDecodeError, zstandard.ZstdError, struct.error) as e:
+        records = chunk_records(inflate_chunk(body, limits)[2])
+    except _DAMAGE as e:
         report.chunks_bad += 1
         report.lost_ranges_ns.append((start, end))
         report.problems.append(f"corrupt chunk ({e})")
@@ -192,7 +371,8 @@ def _chunk_records(body: _Buf, report: SalvageReport):
     return records
 
 
-def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[object]:
+def salvage(path: str | Path, report: SalvageReport | None = None, *,
+            limits: ReadLimits = DEFAULT_LIMITS) -> Iterator[object]:
     """Yield SchemaRec, ChannelRec, MessageRec and MetadataRec in file order, filling `report`."""
     path = Path(path)
     report = report if report is not None else SalvageReport(path)
@@ -209,10 +389,10 @@ def salvage(path: str | Path, report: SalvageReport | None = None) -> Iterator[o
             report.truncated = True
             return
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            yield from _walk(buf, len(MAGIC), size, report)
+            yield from _walk(buf, len(MAGIC), size, report, limits)
 
 
-def _walk(buf, pos: int, size: int, report: SalvageReport):
+def _walk(buf, pos: int, size: int, report: SalvageReport, limits: ReadLimits):
     channels: set[int] = set()
     while True:
         if pos == size:
@@ -231,7 +411,7 @@ def _walk(buf, pos: int, size: int, report: SalvageReport):
                 start, end = _CHUNK_HEAD.unpack_from(buf, body_start)[:2]
                 if body_end > size and end >= start:
                     report.lost_ranges_ns.append((start, end))
-            nxt = _resync(buf, pos + 1, size)
+            nxt = _resync(buf, pos + 1, size, limits)
             if nxt is None:
                 report.truncated = body_end > size or report.truncated
                 report.bytes_skipped += size - pos
@@ -250,11 +430,14 @@ def _walk(buf, pos: int, size: int, report: SalvageReport):
             return
         try:
             if op == Opcode.CHUNK:
-                records = _chunk_records(body, report)
+                records = _chunk_records(body, report, limits)
+            elif op in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.METADATA):
+                if length > limits.max_record_bytes:
+                    raise LimitExceeded(f"record of {length} bytes, over ReadLimits.max_record_bytes")
+                records = [parse_record(op, body, length)]
             else:
-                rec = _parse(op, body, length)
-                records = [rec] if rec is not None else []
-        except (ValueError, UnicodeDecodeError, struct.error) as e:
+                records = []
+        except _DAMAGE as e:
             report.problems.append(f"corrupt record at offset {pos} ({e})")
             report.bytes_skipped += length + 9
             records = []
@@ -270,7 +453,7 @@ def _walk(buf, pos: int, size: int, report: SalvageReport):
         pos = body_end
 
 
-def _resync(buf, pos: int, size: int) -> int | None:
+def _resync(buf, pos: int, size: int, limits: ReadLimits) -> int | None:
     """The offset of the next record that parses as an intact chunk, or None."""
     while True:
         pos = buf.find(bytes([Opcode.CHUNK]), pos, size)
@@ -279,6 +462,6 @@ def _resync(buf, pos: int, size: int) -> int | None:
         length = _U64.unpack_from(buf, pos + 1)[0]
         if pos + 9 + length <= size:
             probe = SalvageReport(Path("-"))
-            if _chunk_records(_Buf(buf, pos + 9, pos + 9 + length), probe) and probe.chunks_ok:
+            if _chunk_records(_Buf(buf, pos + 9, pos + 9 + length), probe, limits) and probe.chunks_ok:
                 return pos
         pos += 1
