@@ -209,7 +209,8 @@ def test_a_slow_node_drops_are_counted_and_published_on_its_health_topic():
         proc.close()
     h = health[-1]
     assert h.source == "slow"
-    assert h.received == n and h.dropped > 0
+    # + its own NodeInfo when it has arrived by then: every host learns who owns what from NodeInfos
+    assert n <= h.received <= n + 1 and h.dropped > 0
     assert h.processed == n - h.dropped  # every sample is either handled or counted as dropped
 
 

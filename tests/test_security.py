@@ -25,7 +25,7 @@ PUBLISH = textwrap.dedent("""
     with ZenohBus(ZenohConfig(config_file=config)) as bus:
         bus.wait_alive("@prospect/alive/test/*", 1, timeout_s=20)
         bus.publish(topics.SERVO_COMMAND.key, pb.ServoCommand(command_id=command_id))
-        bus.publish(topics.TOF_RANGES.key, pb.ToFRanges(sequence=command_id))
+        bus.publish(topics.SCAN_PROGRESS.key, pb.ScanProgress(planned=command_id))  # an open key
         bus.query("@prospect/sync/test", timeout_s=10)
 """)
 
@@ -55,13 +55,13 @@ def test_only_the_kinematics_role_reaches_the_servo_node(secured):
         commands.append(pb.ServoCommand.FromString(env.payload).command_id)
 
     def on_ranges(env):
-        ranges.append(pb.ToFRanges.FromString(env.payload).sequence)
+        ranges.append(pb.ScanProgress.FromString(env.payload).planned)
         if len(ranges) == 2:
             got_all.set()
 
     with ZenohBus(ZenohConfig(config_file=paths["servo"])) as bus:  # the servo node's role
         bus.subscribe(topics.SERVO_COMMAND.key, on_command)
-        bus.subscribe(topics.TOF_RANGES.key, on_ranges)
+        bus.subscribe(topics.SCAN_PROGRESS.key, on_ranges)
         bus.serve("@prospect/sync/test", lambda _: b"ok")
         bus.declare_alive("@prospect/alive/test/servo")
         ok = _publish(paths["kinematics"], 1)

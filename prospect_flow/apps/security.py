@@ -10,14 +10,15 @@ with `--zenoh-config DIR/ROLE.json5`.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from prospect_flow import topics
 from prospect_flow.errors import ConfigError
+from prospect_flow.runtime.outputs import atomic_output, check_output, output_directory
 
 # every message kind Zenoh's ACL knows (zenoh 1.x)
 ACL_MESSAGES = [
@@ -25,10 +26,19 @@ ACL_MESSAGES = [
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
 ]
 DEFAULT_WRITERS: dict[str, tuple[str, ...]] = {
+    # commands to actuators
     topics.SERVO_COMMAND.key: ("kinematics",),
     topics.LAMP_COMMAND.key: ("sequencer",),
     topics.ESTOP.key: ("sequencer", "operator"),
     topics.ARM_COMMAND.key: ("sequencer",),
+    # the rig's clock and the devices' answers: a forged first answer or clock tick is what the node
+    # hosts' own checks cannot tell from a real one (runtime.node.Consistency)
+    topics.CLOCK.key: ("sim",),
+    topics.SPECTRUM_RAW.key: ("sim", "spectrometer"),
+    topics.TOF_RANGES.key: ("sim", "tof_lamp"),
+    topics.LAMP_STATE.key: ("sim", "tof_lamp"),
+    topics.SERVO_STATE.key: ("sim", "servo"),
+    topics.ARM_STATE.key: ("sim", "arm"),
 }
 DEFAULT_ROLES = ("kinematics", "sequencer", "operator", "sim", "servo", "tof_lamp", "spectrometer", "arm", "camera",
                  "planner", "calibrator", "annotator", "recorder", "observer")
@@ -70,38 +80,39 @@ class AccessPolicy:
 
 
 def write_security_config(directory: Path, *, listen: str = "tcp/127.0.0.1:7447",
-                          policy: AccessPolicy | None = None) -> dict[str, Path]:
-    """Write router.json5, credentials.txt (mode 0600) and ROLE.json5 for every role; returns the paths."""
+                          policy: AccessPolicy | None = None, force: bool = True) -> dict[str, Path]:
+    """Write router.json5, credentials.txt and ROLE.json5 for every role (all mode 0600: they hold passwords);
+    returns the paths. The files appear together when all are complete; existing ones are replaced unless
+    `force` is False."""
     policy = policy or AccessPolicy()
-    directory.mkdir(parents=True, exist_ok=True)
-    passwords = {role: secrets.token_urlsafe(18) for role in policy.roles}
     creds = directory / "credentials.txt"
-    fd = os.open(creds, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.writelines(f"{role}:{pw}\n" for role, pw in passwords.items())
+    names = {"credentials": creds, "router": directory / "router.json5",
+             **{role: directory / f"{role}.json5" for role in policy.roles}}
+    for path in names.values():
+        check_output(path, force=force)  # before anything is written
+    passwords = {role: secrets.token_urlsafe(18) for role in policy.roles}
     router_pw = secrets.token_urlsafe(18)
-    out = {"credentials": creds}
-    router = {
-        "mode": "router",
-        "listen": {"endpoints": [listen]},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": {"user": "router", "password": router_pw, "dictionary_file": str(creds)}}},
-        "access_control": policy.acl(),
-    }
-    out["router"] = _write_private(directory / "router.json5", router)
-    for role, pw in passwords.items():
-        client = {
+    contents = {
+        "router": {
+            "mode": "router",
+            "listen": {"endpoints": [listen]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"user": "router", "password": router_pw,
+                                              "dictionary_file": str(creds)}}},
+            "access_control": policy.acl(),
+        },
+        **{role: {
             "mode": "client",
             "connect": {"endpoints": [listen]},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": {"user": role, "password": pw}}},
-        }
-        out[role] = _write_private(directory / f"{role}.json5", client)
-    return out
-
-
-def _write_private(path: Path, content: dict) -> Path:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)  # holds a password
-    with os.fdopen(fd, "w") as f:
-        json.dump(content, f, indent=2)
-    return path
+        } for role, pw in passwords.items()},
+    }
+    with output_directory(directory), contextlib.ExitStack() as files:
+        for key, path in names.items():
+            tmp = files.enter_context(atomic_output(path, force=force, private=True))
+            if key == "credentials":
+                tmp.write_text("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+            else:
+                tmp.write_text(json.dumps(contents[key], indent=2))
+    return names
