@@ -22,6 +22,7 @@ from prospect_flow.rig.config import CameraBackend
 from prospect_flow.rig.document import ScanDocument
 from prospect_flow.runtime.bus.base import Envelope
 from prospect_flow.runtime.bus.inprocess import InProcessBus
+from prospect_flow.runtime.outputs import atomic_output
 from prospect_flow.runtime.recording.writer import McapWriter
 
 
@@ -70,9 +71,10 @@ def plan_cloud(doc: ScanDocument, out: Path, *, view: bool = True) -> PlanResult
             raise PlanningError(f"{key.split('/')[2]}: {by_topic[key].decode().detail}")
     if topics.PLAN.key not in by_topic:
         raise PlanningError("the planner published no plan")
-    with McapWriter(recording, flush_interval_s=None, metadata=doc.metadata()) as writer:
-        for env in collected:
-            writer.write(env, env.stamp_ns)
+    with atomic_output(recording, force=True) as staged:  # appears only when complete (cmd_plan checked --force)
+        with McapWriter(staged, flush_interval_s=None, metadata=doc.metadata()) as writer:
+            for env in collected:
+                writer.write(env, env.stamp_ns)
     plan = by_topic[topics.PLAN.key].decode()
     points = len(cloud_points(by_topic[topics.CAMERA_POINTS.key].decode()))
     object_points = len(cloud_points(by_topic[topics.OBJECT_CLOUD.key].decode()))

@@ -10,7 +10,7 @@ Each has a `run_*` function returning a frozen result and a `format_*` function 
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +18,7 @@ from prospect_flow.apps.experiments.ablation import AblationResult, format_ablat
 from prospect_flow.apps.experiments.alignment import AlignmentResult, format_alignment, run_alignment
 from prospect_flow.apps.experiments.kinematics import KinematicsResult, format_kinematics, run_kinematics
 from prospect_flow.errors import ConfigError
+from prospect_flow.runtime.outputs import staged_directory
 
 __all__ = [
     "EXPERIMENTS",
@@ -54,12 +55,18 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
-def run(name: str, *, out: Path, seed: int = 0, quick: bool = False, document=None) -> int:
+def run(name: str, *, out: Path, seed: int = 0, quick: bool = False, document=None, force: bool = False,
+        inputs: Sequence[Path] = ()) -> int:
     """Run one experiment on the rig of `document` (a ScanDocument; None: the built-in one), print its
-    table, return the exit code."""
+    table, return the exit code. Its files are written into a new directory beside `out` and moved into
+    `out` when the experiment is complete (runtime.outputs.staged_directory); a non-empty `out` needs
+    `force`, and no file may replace one of `inputs` (the document's file)."""
     experiment = EXPERIMENTS.get(name)
     if experiment is None:
         raise ConfigError(f"unknown experiment {name!r} (known: {', '.join(EXPERIMENTS)})")
-    result = experiment.run(Path(out), int(seed), bool(quick), document)
-    print(experiment.format(result))
+    out = Path(out)
+    with staged_directory(out, inputs=inputs, force=force) as stage:
+        result = experiment.run(stage, int(seed), bool(quick), document)
+        text = experiment.format(result).replace(str(stage), str(out))  # the paths the files will have
+    print(text)
     return 0
