@@ -14,6 +14,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.messages import pb, repeated_array, to_ndarray
 from prospect_flow.messages.geometry import cloud_points, from_pose
+from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.runtime.node import Node
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
@@ -21,11 +22,21 @@ from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
 ERRORS = topics.NODE_ERROR.key_for("annotator")
 
 
+_BOUNDS = {
+    "na": Bound(hi=0.95, positive=True, why="the fiber's NA is 0.50"),  # the same limit as sim.spectrometer.na
+    "epsilon_m": Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"),
+    "cloud_every": Bound(0, 100_000, why="more acquisitions than a scan has; 0: only at the end"),
+}
+
+
 @dataclass(frozen=True, slots=True)
 class Params:
     na: float = DEFAULT_NA  # fiber numerical aperture: cone half-angle asin(NA)
     epsilon_m: float = DEFAULT_EPSILON_M  # cone depth = max ToF range + epsilon
     cloud_every: int = 0  # also publish the 4D cloud every N acquisitions (0: only at the end)
+
+    def __post_init__(self) -> None:
+        check_bounds(self, _BOUNDS)
 
 
 class Annotator(Node):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from prospect_flow import topics
 from prospect_flow.errors import CalibrationError
 from prospect_flow.messages import pb, repeated_array, set_repeated
+from prospect_flow.runtime.config import Bound
 from prospect_flow.runtime.node import Node
 from prospect_flow.spectral import calibration as cal
 
@@ -22,6 +23,9 @@ _KINDS = {pb.SPECTRUM_DARK: cal.ReferenceKind.DARK, pb.SPECTRUM_WHITE: cal.Refer
 @dataclass(frozen=True, slots=True)
 class Params:
     captures: int = cal.DEFAULT_CAPTURES  # median over N captures at the same integration time (paper)
+
+    def __post_init__(self) -> None:
+        Bound(1, 1000, why="the paper takes the median of 10").check("captures", self.captures)
 
 
 def raw_from_message(msg: pb.RawSpectrum) -> cal.RawSpectrum:

@@ -27,9 +27,15 @@ ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "config"
 RECORDINGS = sorted((ROOT / "recordings").glob("*.mcap")) + sorted((ROOT / "tests" / "data").glob("*.mcap"))
 BOULDER = ROOT / "recordings" / "scan-boulder.mcap"
-BOUNDED_NODES = ("planner", "sequencer", "sim")  # the nodes with numeric Params bounded here
+BOUNDED_NODES = ("planner", "sequencer", "sim", "calibrator", "annotator")  # the nodes with numeric Params bounded here
 
 BAD = [
+    ("calibrator", "captures", -1, "must be at least 1, got -1"),
+    ("calibrator", "captures", 10**13, "must be at most 1000"),
+    ("annotator", "na", 0.0, "must be positive"),
+    ("annotator", "na", 1e13, "must be at most 0.95"),
+    ("annotator", "epsilon_m", -0.001, "must not be negative"),
+    ("annotator", "cloud_every", -1, "must not be negative"),
     ("planner", "voxel_m", 0.0, "must be positive, got 0.0"),
     ("planner", "voxel_m", -0.05, "must be positive"),
     ("planner", "voxel_m", 1e13, "must be at most 1.0 (one viewpoint per voxel"),
