@@ -618,9 +618,9 @@ def test_replay_is_byte_identical_under_cpu_load(tmp_path):
 
 
 def test_a_sigkilled_recorder_loses_at_most_the_open_chunk(zenoh_port, tmp_path):
-    """The figure: chunks are written when 0.25 s old (RecordConfig.flush_interval_s), so a SIGKILL
-    loses what arrived in the last flush interval; measured 0.05-0.15 s at 400 Hz. Nothing syncs the
-    recorder near the kill (a sync writes the open chunk)."""
+    """The figure: chunks are written when 0.05 s old (RecordConfig.flush_interval_s), so a SIGKILL
+    loses what arrived in the last flush interval: < 0.1 s (with 0.25 s it was 0.05-0.15 s at 400 Hz).
+    Nothing syncs the recorder near the kill (a sync writes the open chunk)."""
     from prospect_flow.runtime.bus.zenoh_bus import ZenohBus
     from prospect_flow.runtime.supervisor import sync
 
@@ -649,4 +649,5 @@ def test_a_sigkilled_recorder_loses_at_most_the_open_chunk(zenoh_port, tmp_path)
         seqs = [m.envelope.sequence for m in r.messages([topics.SPECTRUM_RAW.key])]
     lost_s = (sent - len(seqs)) / rate_hz
     assert seqs == list(range(1, len(seqs) + 1))
-    assert 0 <= lost_s < flush_s + 0.1, f"lost {sent - len(seqs)} of {sent} samples ({lost_s:.3f} s)"
+    assert flush_s <= 0.05
+    assert 0 <= lost_s < 0.1, f"lost {sent - len(seqs)} of {sent} samples ({lost_s:.3f} s)"

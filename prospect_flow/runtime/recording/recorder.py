@@ -42,7 +42,7 @@ class RecordConfig:
     patterns: tuple[str, ...] = (topics.ALL,)
     excludes: tuple[str, ...] = ()
     name: str = "recorder"
-    flush_interval_s: float = 0.25  # bounds what a SIGKILL loses
+    flush_interval_s: float = 0.05  # bounds what a SIGKILL loses (the open chunk: < 0.1 s of samples)
     fsync: bool = False
     health_period_s: float = 1.0
     metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)  # written first (the scan document)
