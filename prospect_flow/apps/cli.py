@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 import traceback
 from pathlib import Path
 
 from prospect_flow.errors import ConfigError, ProspectError
+from prospect_flow.runtime.outputs import live_output, live_outputs, output_directory
 
 
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -52,13 +55,18 @@ def _output_path(path: Path, what: str) -> Path:
 _OUTPUTS = {"out": "--out", "output": "OUTPUT", "save": "--save", "dir": "DIR"}
 
 
+def _force_arg(p: argparse.ArgumentParser) -> None:
+    """Outputs follow runtime.outputs: refused when an input, an existing one only with --force."""
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing outputs (a symlink there is replaced, never followed)")
+
+
 def cmd_record(args) -> int:
     import prospect_flow.topics  # noqa: F401  (the catalogue: a foreign sample on a known key gets its schema)
     from prospect_flow.runtime.recording.recorder import RecordConfig
     from prospect_flow.runtime.supervisor import run_recorder, stop_on_signals
 
-    if args.out.exists() and not args.force:
-        raise ConfigError(f"{args.out} exists; pass --force to overwrite it")
+    live_output(args.out, inputs=[args.document, args.zenoh_config], force=args.force)
     metadata = {}
     if args.document is not None:  # the scan's resolved document, written first into the recording
         from prospect_flow.rig.stored import metadata_for, read_document_text
@@ -97,7 +105,7 @@ def cmd_info(args) -> int:
 def cmd_recover(args) -> int:
     from prospect_flow.runtime.recording.tools import recover
 
-    report = recover(args.input, args.output)
+    report = recover(args.input, args.output, force=args.force)
     print(f"recovered {args.output}: {report.summary_line()}")
     return 0
 
@@ -115,7 +123,8 @@ def cmd_replay(args) -> int:
         unknown = sorted(set(overrides) - set(names))
         if unknown:
             raise ConfigError(f"--set names node(s) not being replayed: {', '.join(unknown)}")
-        result = reprocess_recording(args.input, args.out, names, overrides=overrides, seed=args.seed).result
+        result = reprocess_recording(args.input, args.out, names, overrides=overrides, seed=args.seed,
+                                     force=args.force).result
         derived = ", ".join(f"{t} {n}" for t, n in sorted(result.derived.items())) or "nothing"
         print(f"reprocessed {','.join(names)}: fed {result.fed} inputs, derived {derived} -> {args.out}")
         if args.verify:
@@ -140,6 +149,8 @@ def cmd_replay(args) -> int:
 
 
 def cmd_node(args) -> int:
+    """One node until SIGINT, SIGTERM or SIGHUP (exit 0: a requested stop), or until the ProcessGroup
+    that started it dies (run_node watches it)."""
     from prospect_flow.apps.graph import node_specs
     from prospect_flow.rig.document import default_document, load_document
     from prospect_flow.runtime.supervisor import run_node, stop_on_signals
@@ -157,9 +168,17 @@ def cmd_node(args) -> int:
 
 def cmd_demo(args) -> int:
     from prospect_flow.apps.demo import run_demo
+    from prospect_flow.runtime.supervisor import Stopped, stop_on_signals
 
-    res = run_demo(args.out, seed=args.seed, samples=args.samples, in_process=args.in_process,
-                   log=lambda s: print(s, file=sys.stderr))
+    stop_on_signals(escalate=True)  # a stop signal unwinds at once: every child stopped, the files closed
+    try:
+        res = run_demo(args.out, seed=args.seed, samples=args.samples, in_process=args.in_process,
+                       log=lambda s: print(s, file=sys.stderr))
+    except Stopped as e:
+        partial = args.out / "demo.mcap"
+        print(f"demo stopped by {e}: " + (f"partial recording {partial}" if partial.exists() else "nothing recorded"),
+              file=sys.stderr)
+        return e.exit_code
     print(f"recorded {res.recording}:")
     for topic, n in res.counts.items():
         print(f"  {topic:<36} {n:>6}")
@@ -173,7 +192,8 @@ def cmd_experiment(args) -> int:
     from prospect_flow.rig.document import load_document
 
     document = load_document(args.config) if args.config is not None else None
-    return experiments.run(args.name, out=args.out, seed=args.seed, quick=args.quick, document=document)
+    return experiments.run(args.name, out=args.out, seed=args.seed, quick=args.quick, document=document,
+                           force=args.force, inputs=[args.config])
 
 
 def cmd_router(args) -> int:
@@ -192,7 +212,7 @@ def cmd_router(args) -> int:
 def cmd_security_config(args) -> int:
     from prospect_flow.apps.security import write_security_config
 
-    paths = write_security_config(args.dir, listen=args.listen)
+    paths = write_security_config(args.dir, listen=args.listen, force=args.force)
     print(f"wrote {paths['router']}, {paths['credentials']} and {len(paths) - 2} role configs in {args.dir}")
     return 0
 
@@ -216,7 +236,7 @@ def cmd_check(args) -> int:
 def cmd_view(args) -> int:
     from prospect_flow.viz.rerun_view import build_view
 
-    stats = build_view(args.file, args.save, spawn=args.save is None)
+    stats = build_view(args.file, args.save, spawn=args.save is None, force=args.force)
     where = args.save if args.save is not None else "the Rerun viewer"
     print(f"logged {sum(stats.logged.values())} entries on {len(stats.logged)} entities to {where}")
     return 0
@@ -245,6 +265,9 @@ def cmd_plan(args) -> int:
 
     if not args.cloud.exists():
         raise ConfigError(f"{args.cloud}: no such file or directory")
+    # plan_cloud writes plan.mcap (and plan.rrd) under these names: checked and cleared here by the rule
+    names = ("plan.mcap",) if args.no_view else ("plan.mcap", "plan.rrd")
+    live_outputs([args.out / n for n in names], inputs=[args.cloud, args.config], force=args.force)
     doc = load_document(args.config) if args.config is not None else None
     doc = scan_document(doc, mode=args.mode, voxel_m=args.voxel)
     camera = doc.rig.camera
@@ -255,7 +278,8 @@ def cmd_plan(args) -> int:
     if args.scale_m is not None:
         camera = dataclasses.replace(camera, file=dataclasses.replace(camera.file, scale_m=args.scale_m))
     doc = file_document(dataclasses.replace(doc, rig=dataclasses.replace(doc.rig, camera=camera)), args.cloud)
-    res = plan_cloud(doc, args.out, view=not args.no_view)
+    with output_directory(args.out):  # removed again if the plan fails before writing into it
+        res = plan_cloud(doc, args.out, view=not args.no_view)
     print(f"{args.cloud}: {res.points} points, object cloud {res.object_points} points")
     print(f"planned {res.planned} viewpoints, coverage {res.coverage:.3f}"
           + "".join(f"; dropped {n} x {reason}" for reason, n in sorted(res.dropped.items())))
@@ -264,7 +288,7 @@ def cmd_plan(args) -> int:
 
 
 class _Progress:
-    """A rich progress bar over viewpoints, fed by scan events."""
+    """A rich progress bar over viewpoints, fed by scan events (on the bus's worker thread)."""
 
     def __init__(self) -> None:
         from rich.progress import Progress
@@ -273,6 +297,9 @@ class _Progress:
         self.task = None
 
     def start(self, total: int) -> None:
+        if self.task is not None:
+            self.bar.update(self.task, total=total)
+            return
         self.bar.start()
         self.task = self.bar.add_task("viewpoints", total=total)
 
@@ -303,8 +330,12 @@ def cmd_emulate(args) -> int:
 
 
 def cmd_scan(args) -> int:
+    """Exit 0 finished; 3 aborted (by an e-stop: "scan stopped by e-stop: REASON"); 128 + N stopped by
+    signal N (130 SIGINT, 143 SIGTERM, 129 SIGHUP), the partial recording, 4D cloud and view saved; 2 an error."""
     from prospect_flow.apps.scan import run_scan, scan_document
+    from prospect_flow.messages import pb
     from prospect_flow.rig.document import load_document
+    from prospect_flow.runtime.supervisor import Stopped, stop_on_signals
 
     document = load_document(args.config) if args.config is not None else None
     if args.print_config:
@@ -312,6 +343,7 @@ def cmd_scan(args) -> int:
                             camera_scale=args.camera_scale)
         sys.stdout.write(doc.to_toml())
         return 0
+    stop = stop_on_signals(escalate=True)
     progress = _Progress()
     try:
         import shlex
@@ -325,18 +357,44 @@ def cmd_scan(args) -> int:
         res = run_scan(args.out, document=document, scene=args.scene, mode=args.mode, voxel_m=args.voxel,
                        seed=args.seed, in_process=args.in_process, camera_scale=args.camera_scale,
                        connect=args.connect, prefixes=prefixes, zenoh_config=args.zenoh_config,
-                       log=lambda s: print(s, file=sys.stderr), progress=progress)
+                       log=lambda s: print(s, file=sys.stderr), progress=progress, stop=stop, force=args.force)
+    except Stopped as e:  # before the scan ran, or a second signal: the children are stopped, the files closed
+        progress.stop()
+        partial = args.out / "scan.mcap"
+        print(f"scan stopped by {e}: " + (f"recording {partial} (closed; no summary or view made)"
+                                          if partial.exists() else "nothing recorded"), file=sys.stderr)
+        return e.exit_code
     finally:
         progress.stop()
-    print(f"scan {'finished' if res.finished else 'ABORTED'}: {res.planned} viewpoints planned, {res.done} done, "
-          f"{res.skipped} skipped")
+    state = "finished" if res.finished else "stopped" if res.stopped_by else "ABORTED"
+    print(f"scan {state}: {res.planned} viewpoints planned, {res.done} done, {res.skipped} skipped")
     for reason, n in sorted(res.reasons.items()):
         print(f"  {n:>4} x {reason}")
     print(f"coverage: planned {res.coverage_planned:.3f}, observed {res.observed_fraction:.3f} of the object cloud")
     print(f"time: {res.sim_duration_s:.1f} s on the rig's clock in {res.wall_s:.1f} s wall")
-    print(f"wrote {res.recording}" + (f" and {res.view}" if res.view else ""))
+    if res.undecodable:
+        print(f"skipped {sum(res.undecodable.values())} sample(s) that did not decode: "
+              + ", ".join(f"{n} on {topic}" for topic, n in sorted(res.undecodable.items())))
+    for problem in res.unreadable:
+        print(f"could not read a segment: {problem}")
     if res.crashed:
         print(f"processes that died during the scan: {', '.join(res.crashed)}")
+    if res.acquisitions < res.done:
+        print(f"WARNING: {res.done - res.acquisitions} of the {res.done} acquisitions are not in the recording "
+              "(made while no recorder wrote)")
+    files = ", ".join(str(p) for p in res.segments)
+    views = ", ".join(str(p) for p in res.views)
+    if res.stopped_by:
+        cloud = "partial 4D cloud" if res.cloud else "no 4D cloud"
+        saved = f"{cloud} and view {views}" if views else cloud
+        print(f"scan stopped by {res.stopped_by}: partial recording {files}, {saved}")
+        return stop.exit_code
+    if len(res.segments) > 1:
+        print(f"the recorder was restarted: the recording is {len(res.segments)} segments, in order")
+    print(f"wrote {files}" + (f" and {views}" if views else ""))
+    if res.abort_reason == pb.SKIP_ESTOP:
+        print(f"scan stopped by e-stop: {res.estop_reason}" if res.estop_reason
+              else f"scan stopped by e-stop (the sequencer: {res.abort_detail})")
     return 0 if res.finished else 3
 
 
@@ -350,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
     r.add_argument("--exclude", nargs="+", default=[], metavar="PATTERN")
     r.add_argument("--fsync", action="store_true", help="fsync every chunk (survives power loss, slower)")
-    r.add_argument("--force", action="store_true", help="overwrite OUT")
+    _force_arg(r)
     r.add_argument("--document", type=Path, metavar="SCAN.toml", help="store this scan document in the recording")
     _zenoh_args(r)
     r.set_defaults(func=cmd_record)
@@ -363,6 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc = sub.add_parser("recover", help="salvage a truncated or corrupt recording")
     rc.add_argument("input", type=Path)
     rc.add_argument("output", type=Path)
+    _force_arg(rc)
     rc.set_defaults(func=cmd_recover)
 
     rp = sub.add_parser("replay", help="re-publish a recording, or reprocess it through nodes")
@@ -375,6 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
     rp.add_argument("--nodes", metavar="NAME[,NAME]", help="reprocess: feed these nodes' recorded inputs")
     rp.add_argument("--out", type=Path, metavar="OUT.mcap")
+    _force_arg(rp)
     rp.add_argument("--verify", action="store_true", help="compare derived topics with the recording")
     rp.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE")
     rp.add_argument("--seed", type=int, help="override the recorded seeds")
@@ -399,6 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m (paper: 5 cm sparse)")
     s.add_argument("--seed", type=int, help="scan.seed")
     s.add_argument("--out", type=Path, default=Path("out/scan"))
+    _force_arg(s)
     s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
     s.add_argument("--camera-scale", type=float, help="sim.camera.scale: depth camera resolution factor")
     s.add_argument("--connect", metavar="ENDPOINT", help="run every process as a client of this Zenoh router")
@@ -424,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m")
     pl.add_argument("--out", type=Path, default=Path("out/plan"), help="writes plan.mcap and plan.rrd here")
     pl.add_argument("--no-view", action="store_true", help="do not write the Rerun view")
+    _force_arg(pl)
     pl.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")
@@ -432,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--config", type=Path, metavar="SCAN.toml", help="the rig to run on (default: the built-in one)")
     e.add_argument("--quick", action="store_true", help="fewer viewpoints/poses (for tests)")
+    e.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing its files")
     e.set_defaults(func=cmd_experiment)
 
     ro = sub.add_parser("router", help="run a Zenoh router (several machines; auth + access control)")
@@ -442,6 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("security-config", help="write router, credentials and per-role Zenoh configs")
     sc.add_argument("dir", type=Path)
     sc.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
+    _force_arg(sc)
     sc.set_defaults(func=cmd_security_config)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")
@@ -451,6 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
     v.add_argument("file", type=Path, metavar="FILE.mcap")
     v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write an .rrd instead of spawning a viewer")
+    _force_arg(v)
     v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="record -> replay -> verify with the demo spectrometer and calibrator")
@@ -469,14 +534,43 @@ def main(argv: list[str] | None = None) -> int:
         for attr, what in _OUTPUTS.items():
             if isinstance(getattr(args, attr, None), Path):
                 _output_path(getattr(args, attr), what)
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a closed pipe (`prospect info X | head`) shows here, not at exit
+        return code
+    except BrokenPipeError:
+        if not _stdout_broken():
+            return _error(args, "a pipe closed")
+        # the reader went away: quiet, like a tool killed by SIGPIPE (the Python docs' recipe)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except ProspectError as e:
-        if args.debug:
-            traceback.print_exc()
-        print(f"prospect: error: {e}", file=sys.stderr)
-        return 2
+        return _error(args, str(e))
+    except OSError as e:  # one the command did not name itself: the file and the reason
+        return _error(args, f"{e.filename}: {e.strerror}" if e.filename and e.strerror else e.strerror or str(e))
     except KeyboardInterrupt:
         return 130
+
+
+def _error(args, message: str) -> int:
+    if args.debug:
+        traceback.print_exc()
+    try:
+        print(f"prospect: error: {message}", file=sys.stderr)
+    except OSError:
+        pass  # stderr is gone too
+    return 2
+
+
+def _stdout_broken() -> bool:
+    """Whether stdout is a pipe (or socket) nobody reads any more: POLLERR on its write end."""
+    import select
+
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poll.poll(0))
+    except (OSError, ValueError):  # no real stdout (captured by a test)
+        return False
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""`prospect demo`: record the demo spectrometer + calibrator, reprocess the calibrator, verify."""
+"""`prospect demo`: record the demo spectrometer + calibrator, reprocess the calibrator, verify.
+A stop signal (cmd_demo) unwinds it at once: the group stops every child and closes the files."""
 
 from __future__ import annotations
 
@@ -48,6 +49,9 @@ def run_demo(out: Path, *, seed: int = 0, samples: int = 40, in_process: bool = 
                 _tick(group.bus, t)
                 t += 10_000_000
             group.pump()
+            if len(group.segments) > 1:  # the demo compares one file with its replay
+                raise ProspectError(f"the recorder died during the demo (restarted into {group.segments[-1]}); "
+                                    "run the demo again")
             if time.monotonic() > deadline:
                 raise ProspectError("demo did not produce its calibrated spectra within 120 s")
     with RecordingReader(recording) as reader:

@@ -1,40 +1,174 @@
 """Process supervision: a node hosted on a live bus (`prospect node`), the recorder process, and
-groups of them — in one process on an in-process bus, or each in its own process over Zenoh."""
+groups of them — in one process on an in-process bus, or each in its own process over Zenoh.
+
+A group's children cannot outlive it. Each runs in a process group of its own, so a terminal's
+Ctrl-C (or a script's signal to its job) reaches only the supervisor, which stops them in order; and
+each stops when the supervisor dies, even by SIGKILL (Linux: PR_SET_PDEATHSIG; elsewhere a thread
+watching it). The recorder is the scan's lifeline: one that dies is restarted, writing the next file
+segment (scan.mcap, scan.1.mcap, scan.2.mcap, ...)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from prospect_flow.errors import ConfigError, ProspectError
+from google.protobuf.message import DecodeError
+
+from prospect_flow.errors import ConfigError, ProspectError, RecordingError
 from prospect_flow.messages import pb
 from prospect_flow.runtime import topics
 from prospect_flow.runtime.bus.base import LiveBus
 from prospect_flow.runtime.bus.inprocess import InProcessBus
 from prospect_flow.runtime.bus.zenoh_bus import PORT_ENV, ZenohBus, ZenohConfig
 from prospect_flow.runtime.node import NodeSpec
-from prospect_flow.runtime.recording.recorder import RecordConfig, Recorder
+from prospect_flow.runtime.recording.recorder import RecordConfig, Recorder, segment_path
 
 HEARTBEAT_S = 1.0
+SUPERVISOR_ENV = "PROSPECT_SUPERVISOR_PID"  # in a group's children: the process they stop with
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_WATCH_S = 0.5  # how often a child without PR_SET_PDEATHSIG looks for its supervisor
+RECORDER = "recorder"
 
 
-def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM, so every process closes its files and sessions cleanly."""
-    stop = threading.Event()
+class Stopped(BaseException):
+    """A stop signal that ends the work now: KeyboardInterrupt's sibling for SIGINT, SIGTERM and SIGHUP
+    (a BaseException, so no `except Exception` swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention: 128 + the signal (130 SIGINT, 143 SIGTERM, 129 SIGHUP)."""
+        return 128 + self.signum
+
+
+class Stop(threading.Event):
+    """A stop request, set by SIGINT, SIGTERM or SIGHUP; `signum` is the first one received.
+
+    With `escalate`, a signal also raises Stopped in the main thread, except the first one inside
+    `graceful()`: there the work winds down in order (a scan aborts, saves its partial cloud) and only a
+    second signal means "now"."""
+
+    def __init__(self, *, escalate: bool = False) -> None:
+        super().__init__()
+        self.signum: int | None = None
+        self.escalate = escalate
+        self._graceful = False
+        self._raised = False
+
+    @property
+    def name(self) -> str:
+        """E.g. "SIGTERM"; "" while no signal came."""
+        return signal.Signals(self.signum).name if self.signum is not None else ""
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum if self.signum is not None else 0
+
+    def request(self, signum: int) -> None:
+        """What the signal handler does (also callable directly)."""
+        again = self.is_set()
+        if self.signum is None:
+            self.signum = signum
+        self.set()
+        if self.escalate and not self._raised and (again or not self._graceful):
+            self._raised = True  # once: the unwinding (closing files, stopping children) runs to its end
+            raise Stopped(self.signum)
+
+    @contextlib.contextmanager
+    def graceful(self) -> Iterator[Stop]:
+        was, self._graceful = self._graceful, True
+        try:
+            yield self
+        finally:
+            self._graceful = was
+
+
+def stop_on_signals(*, escalate: bool = False) -> Stop:
+    """A Stop set by SIGINT, SIGTERM or SIGHUP, so every process closes its files and sessions cleanly.
+
+    A SIGINT or SIGHUP this process inherited as ignored stays ignored (`nohup`, a script's background
+    job): whoever started it chose so. SIGTERM always stops it."""
+    stop = Stop(escalate=escalate)
 
     def handler(signum, frame) -> None:
-        stop.set()
+        stop.request(signum)
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for sig in STOP_SIGNALS:
+        if sig != signal.SIGTERM and signal.getsignal(sig) == signal.SIG_IGN:
+            continue
+        signal.signal(sig, handler)
     return stop
+
+
+def _parent_death_signal(signum: int) -> bool:
+    """Linux: have the kernel send `signum` to this process when its parent dies."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def supervisor_env() -> str:
+    """$PROSPECT_SUPERVISOR_PID for a child started from this thread: "PID", or "PID:thread" when not
+    the main thread (Linux sends the parent-death signal when the *thread* that started a child ends)."""
+    main = threading.current_thread() is threading.main_thread()
+    return f"{os.getpid()}" if main else f"{os.getpid()}:thread"
+
+
+def stop_with_supervisor(stop: threading.Event) -> None:
+    """In a child of a ProcessGroup ($PROSPECT_SUPERVISOR_PID): set `stop` when the supervisor dies,
+    even by SIGKILL — at once on Linux (PR_SET_PDEATHSIG delivers SIGTERM, which a Stop handles), within
+    half a second elsewhere, behind a launch prefix or when started from another thread than the
+    supervisor's main one (a thread watching it). Outside a group: nothing."""
+    pid, _, started_from = os.environ.get(SUPERVISOR_ENV, "").partition(":")
+    if not pid.isdigit():
+        return
+    supervisor = int(pid)
+    direct = os.getppid() == supervisor  # not so behind a launch prefix (ssh, sudo)
+    signalled = direct and not started_from and _parent_death_signal(signal.SIGTERM)
+
+    def gone() -> bool:
+        if direct:
+            return os.getppid() != supervisor  # re-parented: it died (perhaps before the prctl above)
+        try:
+            os.kill(supervisor, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    if gone():
+        stop.set()
+        return
+    if signalled:
+        return
+
+    def watch() -> None:
+        while not stop.wait(_WATCH_S):
+            if gone():
+                stop.set()
+                return
+
+    threading.Thread(target=watch, name="supervisor-watch", daemon=True).start()
 
 
 class NodeProcess:
@@ -64,7 +198,8 @@ class NodeProcess:
 
 
 def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> None:
-    """Host one node over Zenoh until `stop`, with a heartbeat once a second."""
+    """Host one node over Zenoh until `stop` (or its supervisor's death), with a heartbeat once a second."""
+    stop_with_supervisor(stop)
     with ZenohBus(zenoh) as bus:
         proc = NodeProcess(spec, bus)
         try:
@@ -76,7 +211,9 @@ def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> No
 
 
 def run_recorder(config: RecordConfig, *, zenoh: ZenohConfig, stop: threading.Event, on_ready=None) -> pb.Health:
-    """Record until `stop`; returns the final counters."""
+    """Record until `stop` (or its supervisor's death: the file still gets its summary); returns the
+    final counters."""
+    stop_with_supervisor(stop)
     with ZenohBus(zenoh) as bus:
         recorder = Recorder(bus, config)
         bus.declare_alive(topics.liveliness_key("recorder", config.name))
@@ -95,7 +232,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def sync(bus, name: str = "recorder", *, timeout_s: float = 5.0) -> pb.Health:
+def sync(bus, name: str = RECORDER, *, timeout_s: float = 5.0) -> pb.Health:
     """Ask a recorder (or node) for its counters once everything it received so far is handled."""
     replies = bus.query(topics.sync_key(name), timeout_s=timeout_s)
     if not replies:
@@ -115,12 +252,17 @@ class NodeLaunch:
         return ["node", self.name, *self.args]
 
 
+class _Interrupted(Exception):
+    """InProcessGroup.pump: a stop request, between two messages."""
+
+
 class InProcessGroup:
     """The recorder and the nodes on one deterministic in-process bus (`--in-process`)."""
 
     def __init__(self, recording: RecordConfig, nodes: Sequence[NodeSpec]) -> None:
         self.bus = InProcessBus()
         self.recorder = Recorder(self.bus, recording)
+        self.segments = [Path(recording.path)]
         self.hosts = []
         for spec in nodes:
             host = spec.host(self.bus)
@@ -135,8 +277,25 @@ class InProcessGroup:
             h.close()
         self.recorder.close()
 
-    def pump(self) -> None:
-        self.bus.run_until_idle()
+    def pump(self, *, stop: threading.Event | None = None) -> bool:
+        """Deliver until the bus is idle; True then. With `stop`: False as soon as it is set, between two
+        messages (each one delivered to every subscriber), so the caller can wind down in order."""
+        if stop is None:
+            self.bus.run_until_idle()
+            return True
+
+        def check(env) -> None:
+            if stop.is_set():
+                raise _Interrupted
+
+        guard = self.bus.subscribe(topics.ALL, check)  # the last subscriber: every other one got the message
+        try:
+            self.bus.run_until_idle()
+            return True
+        except _Interrupted:
+            return False
+        finally:
+            guard.close()
 
     def counts(self) -> dict[str, int]:
         return dict(self.recorder.writer.counts)
@@ -146,8 +305,19 @@ class ProcessGroup:
     """The recorder and each node in its own process over Zenoh; this process joins to drive and
     watch them. By default: peers on loopback on a private rendezvous port. With `connect`, every
     process is a client of the Zenoh router there, and `prefixes` run chosen nodes elsewhere (a
-    command put before each one: `ssh robot-pc`, `ip netns exec host2`). Closing stops every child
-    with SIGINT (they close their files and sessions) and fails if any did not exit cleanly."""
+    command put before each one: `ssh robot-pc`, `ip netns exec host2`).
+
+    `pump()` restarts a recorder that died (up to `recorder_restarts` times) writing the next segment,
+    and fails when the scan cannot go on. `segments` lists the recording's files in order: the ones
+    restarted recorders write and the ones a recorder opened itself (Health.segment); the recording's
+    directory holds no other scan's segments (`prospect scan` clears or refuses them up front).
+
+    Closing stops every child with SIGTERM to its process group (they close their files and sessions;
+    not SIGINT, which a child inherits as ignored when this process runs as a script's background job),
+    kills what is left, salvages a segment a dead recorder left without its summary, and fails (with
+    `check`) if any child did not exit cleanly. A child started from the main thread stops at once when
+    this process dies (a parent-death signal); one started from another thread within half a second
+    (that thread may end before the group does: see supervisor_env)."""
 
     def __init__(
         self,
@@ -162,14 +332,23 @@ class ProcessGroup:
         prefixes: Mapping[str, Sequence[str]] | None = None,
         zenoh_config: Path | None = None,
         remote: Sequence[tuple[NodeLaunch, str]] = (),
+        recorder_restarts: int = 3,
     ) -> None:
         """`remote`: (launch, host) of nodes started elsewhere: not launched here, but waited for like
         the others, with the command that starts each one printed."""
         self.log = log
+        self.ready_s = ready_s
         self.reported: set[subprocess.Popen] = set()
         self.names: dict[subprocess.Popen, str] = {}
+        self.recording = Path(recording)
+        self.segments: list[Path] = [self.recording]
+        self.restarts_left = recorder_restarts
+        self.remote = tuple(remote)
+        self._restarted_at: float | None = None  # a restarted recorder not heard from yet
+        self._recorder_beat = 0.0  # when its last Health came (monotonic)
+        self._closed = False
         prefixes = prefixes or {}
-        unknown = set(prefixes) - {n.name for n in nodes} - {"recorder"}
+        unknown = set(prefixes) - {n.name for n in nodes} - {RECORDER}
         if unknown:
             raise ConfigError(f"--launch-prefix names no node of this scan: {', '.join(sorted(unknown))}")
         if connect is None:
@@ -181,11 +360,13 @@ class ProcessGroup:
             if zenoh_config is not None:  # e.g. credentials, TLS, lease: for every process
                 zenoh_args += ["--zenoh-config", str(zenoh_config)]
             self.bus = ZenohBus(ZenohConfig(mode="client", connect=(connect,), config_file=zenoh_config))
+        self.bus.subscribe(topics.HEALTH.key_for(RECORDER), self._on_recorder_health)
         env = {**os.environ, **({PORT_ENV: str(self.port)} if connect is None else {})}
         self.procs: list[subprocess.Popen] = []
         self.cli = tuple(cli)
-        self._start("recorder", ["record", str(recording), *recorder_args, *zenoh_args], env,
-                    prefixes.get("recorder", ()))
+        self._recorder_launch = ([*recorder_args, *zenoh_args], env, tuple(prefixes.get(RECORDER, ())))
+        self.recorder = self._start(RECORDER, ["record", str(recording), *self._recorder_launch[0]], env,
+                                    self._recorder_launch[2])
         join = zenoh_args if connect is not None else ["--connect", where]
         for launch, host in remote:
             log(f"waiting for {launch.name} on {host}: start it there with "
@@ -207,13 +388,52 @@ class ProcessGroup:
             raise
         log(f"recorder and {len(nodes)} nodes up on {where}")
 
-    def _start(self, name: str, args: list[str], env: dict[str, str], prefix: Sequence[str]) -> None:
-        proc = subprocess.Popen([*prefix, *self.cli, *args], env=env, stdin=subprocess.DEVNULL)
+    def _start(self, name: str, args: list[str], env: dict[str, str], prefix: Sequence[str]) -> subprocess.Popen:
+        # a session of its own: a terminal's or a script's signal to our job reaches only us
+        proc = subprocess.Popen([*prefix, *self.cli, *args], env={**env, SUPERVISOR_ENV: supervisor_env()},
+                                stdin=subprocess.DEVNULL, start_new_session=True)
         self.procs.append(proc)
         self.names[proc] = name
+        return proc
+
+    def _on_recorder_health(self, env) -> None:
+        if env.source == self.bus.source_id:
+            return  # ours, for a dead recorder (_restart_recorder)
+        self._recorder_beat = time.monotonic()
+        try:
+            segment = pb.Health.FromString(env.payload).segment
+        except DecodeError:
+            return
+        path = Path(segment)
+        if self._ours(path) and path not in self.segments:  # the recorder opened it (room again after a full disk)
+            self.segments.append(path)
+
+    def _ours(self, path: Path) -> bool:
+        """Whether `path` is one of this recording's segments (not another recorder's file on the network)."""
+        rec = self.recording
+        index = path.name.removeprefix(f"{rec.stem}.").removesuffix(rec.suffix)
+        if path == rec:
+            return True
+        return path.parent == rec.parent and index.isdigit() and segment_path(rec, int(index)) == path
+
+    def _next_segment(self) -> Path:
+        """The segment after every one known; a file already there is this recording's (a recorder opened
+        it and died before saying so): listed, and never written over."""
+        index = len(self.segments)
+        while (path := segment_path(self.recording, index)) in self.segments or path.exists():
+            if path not in self.segments:
+                self.segments.append(path)
+            index += 1
+        return path
 
     def process(self, name: str) -> subprocess.Popen:
-        return next(p for p, n in self.names.items() if n == name)
+        """The (latest) process running `name`."""
+        return next(p for p in reversed(self.procs) if self.names[p] == name)
+
+    def exited(self, name: str) -> bool:
+        """Whether the process running `name` here has exited (False for a node run elsewhere)."""
+        procs = [p for p in self.procs if self.names[p] == name]
+        return bool(procs) and procs[-1].poll() is not None
 
     def _exited(self) -> None:
         dead = [p for p in self.procs if p.poll() is not None]
@@ -226,29 +446,113 @@ class ProcessGroup:
     def __exit__(self, *exc) -> None:
         self.close(check=exc[0] is None and not self.reported)
 
+    def _where(self) -> str:
+        return ", ".join(str(s) for s in self.segments if s.exists()) or "empty"
+
     def pump(self) -> None:
-        """Report (once) a child that exited; the sequencer's watchdog ends the scan cleanly."""
+        """Report (once) each child that exited, restart a recorder that died into the next segment; the
+        sequencer's watchdog pauses or ends the scan meanwhile. ProspectError when the scan cannot go on:
+        every node here exited, or the recorder died and cannot be restarted."""
         for p in self.procs:
             if p.poll() is not None and p not in self.reported:
                 self.reported.add(p)
                 self.log(f"{self.names[p]} exited with code {p.returncode}")
+        nodes = [p for p in self.procs if self.names[p] != RECORDER]
+        if nodes and not self.remote and all(p.poll() is not None for p in nodes):
+            codes = ", ".join(f"{self.names[p]} {p.returncode}" for p in nodes)
+            raise ProspectError(f"every node of the scan exited ({codes}): nothing is left to run it; "
+                                f"the partial recording is {self._where()}")
+        if self.recorder.poll() is not None:
+            self._restart_recorder()
+        elif self._restarted_at is not None:
+            if self._recorder_beat > self._restarted_at:
+                self._restarted_at = None
+                self.log(f"recorder back, writing {self.segments[-1]}")
+            elif time.monotonic() - self._restarted_at > self.ready_s:
+                raise ProspectError(f"the restarted recorder sent no heartbeat within {self.ready_s:g} s; "
+                                    f"the partial recording is {self._where()}")
+
+    def _restart_recorder(self) -> None:
+        code = self.recorder.returncode
+        if self._restarted_at is not None:
+            raise ProspectError(f"the restarted recorder exited with code {code} before it wrote anything "
+                                f"(its message is above): the scan cannot be recorded; the partial recording "
+                                f"is {self._where()}")
+        if self.restarts_left <= 0:
+            raise ProspectError(f"the recorder exited with code {code} and was restarted as often as allowed; "
+                                f"the partial recording is {self._where()}")
+        self.restarts_left -= 1
+        path = self._next_segment()
+        # said for the dead recorder at once, so the sequencer pauses now, not after heartbeats of silence
+        said = pb.Health(source=RECORDER, segment=str(self.segments[-1]),
+                         error=f"the recorder process exited with code {code}; restarting it into {path}")
+        said.header.stamp_ns = time.time_ns()
+        self.bus.publish(topics.HEALTH.key_for(RECORDER), said)
+        args, env, prefix = self._recorder_launch
+        self.recorder = self._start(RECORDER, ["record", str(path), *args], env, prefix)
+        self.segments.append(path)
+        self._restarted_at = time.monotonic()
+        self.log(f"recorder restarted, writing the next segment {path}")
 
     def counts(self) -> dict[str, int]:
+        """What the current recorder wrote to its segment, by topic."""
         return dict(sync(self.bus).topic_counts)
 
     def close(self, *, check: bool = False) -> None:
+        if self._closed:
+            return
+        self._closed = True
         # nodes first, the recorder last, so it writes what they said on the way out
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        nodes = [p for p in self.procs if self.names[p] != RECORDER]
+        for batch in (nodes, [p for p in self.procs if self.names[p] == RECORDER]):
+            _stop_all(batch, timeout_s=20)
+        for p in self.procs:  # what is left of their process groups (a launch prefix's children)
+            _signal_group(p, signal.SIGKILL)
         self.bus.close()
-        codes = [p.returncode for p in self.procs]
-        if check and any(codes):
-            raise ProspectError(f"processes exited with {codes} (recorder first)")
+        self._seal_segments()
+        if check:
+            bad = [f"{self.names[p]} {p.returncode}" for p in self.procs if p.returncode]
+            if bad:
+                raise ProspectError(f"processes exited with codes: {', '.join(bad)}")
+
+    def _seal_segments(self) -> None:
+        """A recorder killed mid-write leaves its segment without a summary: salvage it in place."""
+        from prospect_flow.runtime.recording.reader import RecordingReader
+        from prospect_flow.runtime.recording.tools import recover
+
+        self.segments = [s for s in self.segments if s.exists()]
+        for path in self.segments:
+            try:
+                RecordingReader(path).close()
+                continue
+            except RecordingError:
+                pass
+            salvaged = path.with_name(path.name + ".salvaged")
+            try:
+                report = recover(path, salvaged)
+                os.replace(salvaged, path)
+            except (RecordingError, OSError) as e:
+                self.log(f"{path}: its recorder died and it could not be salvaged ({e}); "
+                         f"try `prospect recover {path} OUT.mcap`")
+                continue
+            self.log(f"{path}: its recorder died; salvaged {report.summary_line()}")
 
 
+def _signal_group(proc: subprocess.Popen, signum: int) -> None:
+    """Signal the process group `proc` leads (every process it started, too)."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signum)
+
+
+def _stop_all(procs: Sequence[subprocess.Popen], *, timeout_s: float) -> None:
+    """SIGTERM to every one at once; SIGKILL to those not gone within `timeout_s`."""
+    for p in procs:
+        if p.poll() is None:
+            _signal_group(p, signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            _signal_group(p, signal.SIGKILL)
+            p.wait()
