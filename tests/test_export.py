@@ -137,3 +137,24 @@ def test_an_export_never_overwrites_without_force_and_leaves_nothing_when_it_fai
         export_cloud(Broken(), tmp_path / "broken", ExportFormat.CSV, log=log)
     assert not any(p.exists() for p in export_paths(tmp_path / "broken", ExportFormat.CSV))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.acquisitions.csv", "s.csv", "victim.txt"]
+
+
+def test_prospect_export_writes_beside_the_recording_and_refuses_to_overwrite(tmp_path, capsys):
+    import shutil
+
+    from prospect_flow.apps.cli import main
+
+    src = tmp_path / "scan.mcap"
+    shutil.copy(SCAN, src)
+    assert main(["export", str(src), "--format", "npz"]) == 0
+    assert "exported 1878 points" in capsys.readouterr().out
+    assert _same(load_npz(tmp_path / "scan.npz").reflectance, load_mcap(SCAN).reflectance)
+    assert main(["export", str(src), "--format", "npz"]) == 2
+    assert "scan.npz exists; pass --force" in capsys.readouterr().err
+    assert main(["export", str(src), "--format", "npz", "--force"]) == 0
+    capsys.readouterr()
+    link = tmp_path / "link.ply"
+    link.hardlink_to(src)  # never over the input, even with --force
+    before = src.read_bytes()
+    assert main(["export", str(src), "--format", "ply", "--out", str(link), "--force"]) == 2
+    assert "is the same file as the input" in capsys.readouterr().err and src.read_bytes() == before

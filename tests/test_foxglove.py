@@ -106,3 +106,38 @@ def test_the_committed_layout_is_the_generated_one_and_names_bridged_topics():
               "wavelengths_nm": pb.CalibratedSpectrum, "state": pb.ScanProgress}
     for field, msg in fields.items():  # the plotted paths exist in the messages
         assert field in msg.DESCRIPTOR.fields_by_name
+
+
+def test_prospect_foxglove_bridges_a_live_zenoh_bus_until_stopped(zenoh_port):
+    """`prospect foxglove` joins the Zenoh network (a real peer in another process), a Foxglove client
+    sees a sample published on it, and Ctrl-C stops it cleanly."""
+    import re
+    import signal
+
+    from conftest import spawn, wait_for_line
+
+    from prospect_flow.runtime.bus.zenoh_bus import ZenohBus
+
+    proc = spawn("foxglove", "--port", "0")
+    try:
+        line = wait_for_line(proc, "foxglove: serving")
+        url = re.search(r"(ws://127\.0\.0\.1:\d+)", line).group(1)
+        with ZenohBus() as bus, connect(url, subprotocols=[SUBPROTOCOL]) as ws:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline:  # until the bridge's subscription has matched ours
+                bus.publish(topics.SCAN_PROGRESS.key, pb.ScanProgress(planned=9))
+                try:
+                    adv = _recv_json(ws, "advertise", timeout_s=0.3)
+                    break
+                except (AssertionError, TimeoutError):
+                    continue
+            else:
+                raise AssertionError("the bridge advertised nothing")
+            assert adv["channels"][0]["topic"] == topics.SCAN_PROGRESS.key
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0 and re.search(r"forwarded \d+ messages on 1 topics", out)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -233,6 +233,56 @@ def cmd_check(args) -> int:
     return 1 if violations else 0
 
 
+def cmd_export(args) -> int:
+    from prospect_flow import topics
+    from prospect_flow.runtime.recording.reader import RecordingReader
+    from prospect_flow.spectral.export import ExportFormat, acquisition_log, export_cloud
+    from prospect_flow.spectral.storage import load_mcap
+
+    fmt = ExportFormat(args.format)
+    out = args.out if args.out is not None else args.file.with_suffix("." + fmt.value)
+    cloud = load_mcap(args.file, index=args.index)
+    with RecordingReader(args.file) as reader:
+        acquisitions = [rec.envelope.decode() for rec in reader.messages([topics.ACQUISITION.key])]
+        scan_id = reader.metadata().get("prospect.scan", {}).get("id", "")
+    log = acquisition_log(cloud, acquisitions)
+    paths = export_cloud(cloud, out, fmt, log=log, force=args.force, inputs=[args.file],
+                         description=f"prospect_flow 4D cloud of {args.file.name}" + (f" (scan {scan_id})" if scan_id
+                                                                                       else ""))
+    print(f"exported {len(cloud)} points ({int(cloud.observed.sum())} observed, {cloud.wavelengths_nm.size} bands) "
+          f"and {len(log)} acquisitions to {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def cmd_foxglove(args) -> int:
+    from prospect_flow.runtime.supervisor import stop_on_signals
+    from prospect_flow.viz.foxglove_live import BridgeConfig, run_bridge
+
+    config = BridgeConfig(host=args.host, port=args.port, patterns=tuple(args.topics or ["prospect/**"]))
+    stop = stop_on_signals()
+
+    def ready(bridge) -> None:
+        print(f"foxglove: serving {', '.join(config.patterns)} at {bridge.url} (open it in the Foxglove app: "
+              "Open connection > Foxglove WebSocket; layout: config/foxglove-layout.json); Ctrl-C to stop",
+              file=sys.stderr, flush=True)
+
+    forwarded, refused = run_bridge(config, zenoh=_zenoh_config(args), stop=stop, on_ready=ready)
+    print(f"forwarded {sum(forwarded.values())} messages on {len(forwarded)} topics"
+          + (f"; refused {sum(refused.values())} of the wrong type" if refused else ""))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from prospect_flow.apps.sweep import format_sweep, parse_sets, run_sweep
+
+    nodes = [n for n in args.nodes.split(",") if n]
+    results = run_sweep(args.recordings, parse_sets(args.set), args.out, nodes=nodes, scheduler=args.scheduler,
+                        workers=args.workers, seed=args.seed, force=args.force,
+                        log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(format_sweep(results, args.out))
+    return 0
+
+
 def cmd_view(args) -> int:
     from prospect_flow.viz.rerun_view import build_view
 
@@ -511,6 +561,46 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="verify a scan log's invariants")
     c.add_argument("file", type=Path, metavar="FILE.mcap")
     c.set_defaults(func=cmd_check)
+
+    ex = sub.add_parser("export", help="write a recording's 4D cloud as PLY, CSV, NPZ, ENVI or Parquet",
+                        description="The 4D cloud (points, observation counts, mean reflectance per band, the "
+                        "wavelengths) and the acquisition log (probe pose, ToF, cone depth, spectrum, points) in "
+                        "another tool's format; see prospect_flow/spectral/export.py for the files of each.")
+    ex.add_argument("file", type=Path, metavar="SCAN.mcap")
+    ex.add_argument("--format", choices=("ply", "csv", "npz", "envi", "parquet"), required=True,
+                    help="ply: Open3D/CloudCompare; csv: a row per point (+ .acquisitions.csv); npz: numpy, the "
+                    "whole log; envi: spectral-python/ENVI (image + points + spectral library); parquet: pyarrow")
+    ex.add_argument("--out", type=Path, metavar="FILE", help="default: SCAN with the format's suffix")
+    ex.add_argument("--index", type=int, default=-1, help="which 4D cloud of the recording (default: %(default)s, "
+                    "the last: the final cloud)")
+    ex.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    ex.set_defaults(func=cmd_export)
+
+    fx = sub.add_parser("foxglove", help="serve the bus to the Foxglove app (live, WebSocket)",
+                        description="Join a scan's Zenoh network and bridge it to the official foxglove-sdk "
+                        "WebSocket server: every topic with its protobuf schema. Layout: config/foxglove-layout.json.")
+    fx.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback)")
+    fx.add_argument("--port", type=int, default=8765, help="WebSocket port (default: %(default)s)")
+    fx.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
+    _zenoh_args(fx)
+    fx.set_defaults(func=cmd_foxglove)
+
+    sw = sub.add_parser("sweep", help="reprocess recordings for every combination of parameter values (Dask)",
+                        description="Every recording x every combination of the --set values, each a `replay "
+                        "--nodes` run as a Dask task; a table (CSV) and a plot (PNG) of observed coverage, points "
+                        "annotated and SAM between overlapping footprints, byte-identical for the same sweep.")
+    sw.add_argument("recordings", type=Path, nargs="+", metavar="SCAN.mcap")
+    sw.add_argument("--set", action="append", default=[], metavar="NODE.KEY=V1,V2,...",
+                    help="values to sweep, e.g. annotator.epsilon_m=0.002,0.004,0.008 (repeat for a product)")
+    sw.add_argument("--nodes", default="planner,calibrator,annotator",
+                    help="nodes to reprocess (default: %(default)s)")
+    sw.add_argument("--out", type=Path, default=Path("out/sweep"), help="results (default: %(default)s)")
+    sw.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                    help="a running Dask scheduler (default: a local cluster on loopback)")
+    sw.add_argument("--workers", type=int, default=2, help="local cluster worker processes (default: %(default)s)")
+    sw.add_argument("--seed", type=int, help="override the recorded seeds")
+    sw.add_argument("--force", action="store_true", help="overwrite an existing sweep in --out")
+    sw.set_defaults(func=cmd_sweep)
 
     v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
     v.add_argument("file", type=Path, metavar="FILE.mcap")
