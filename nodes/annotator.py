@@ -18,6 +18,7 @@ from prospect_flow.runtime.config import Bound, check_bounds
 from prospect_flow.runtime.node import Node
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
+from prospect_flow.spectral.colour import to_point_cloud
 
 ERRORS = topics.NODE_ERROR.key_for("annotator")
 
@@ -26,6 +27,7 @@ _BOUNDS = {
     "na": Bound(hi=0.95, positive=True, why="the fiber's NA is 0.50"),  # the same limit as sim.spectrometer.na
     "epsilon_m": Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"),
     "cloud_every": Bound(0, 100_000, why="more acquisitions than a scan has; 0: only at the end"),
+    "point_bands": Bound(0, 4096, why="a spectrometer's pixels"),
 }
 
 
@@ -34,6 +36,7 @@ class Params:
     na: float = DEFAULT_NA  # fiber numerical aperture: cone half-angle asin(NA)
     epsilon_m: float = DEFAULT_EPSILON_M  # cone depth = max ToF range + epsilon
     cloud_every: int = 0  # also publish the 4D cloud every N acquisitions (0: only at the end)
+    point_bands: int = 32  # bands carried by the viewers' point cloud (prospect/cloud/spectral/points); 0: all
 
     def __post_init__(self) -> None:
         check_bounds(self, _BOUNDS)
@@ -42,12 +45,13 @@ class Params:
 class Annotator(Node):
     name = "annotator"
     inputs = (topics.OBJECT_CLOUD.key, topics.ACQUISITION.key, topics.SPECTRUM_CALIBRATED.key, topics.SCAN_PROGRESS.key)
-    outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, ERRORS)
+    outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, topics.SPECTRAL_POINTS.key, ERRORS)
     Params = Params
 
     def __init__(self, ctx) -> None:
         super().__init__(ctx)
         self.points: np.ndarray | None = None
+        self.frame_id = "base"
         self.associator: ConeAssociator | None = None
         self.cloud: SpectralCloud | None = None
         self.acquisitions: dict[int, pb.Acquisition] = {}
@@ -58,6 +62,7 @@ class Annotator(Node):
     def on_message(self, topic, msg):
         if topic == topics.OBJECT_CLOUD.key:
             self.points = cloud_points(msg)
+            self.frame_id = msg.frame_id or "base"
             self.associator = ConeAssociator(self.points, na=self.params.na)
             self.cloud = None
             return self._drain()
@@ -67,7 +72,7 @@ class Annotator(Node):
             if self.cloud is None:
                 detail = "scan ended without any associated spectrum: no 4D cloud"
                 return [self.error(pb.ERROR_NO_SPECTRAL_CLOUD, detail, msg.header)]
-            return [self._cloud_message(msg.header.stamp_ns)]
+            return self._cloud_messages(msg.header.stamp_ns)
         key = msg.header.acquisition_id
         if topic == topics.ACQUISITION.key:
             self.acquisitions[key] = msg
@@ -103,8 +108,15 @@ class Annotator(Node):
         assoc.probe_pose.CopyFrom(acq.probe_pose)
         out = [(topics.ASSOCIATION.key, assoc)]
         if self.params.cloud_every and self.done % self.params.cloud_every == 0:
-            out.append(self._cloud_message(spectrum.header.stamp_ns))
+            out.extend(self._cloud_messages(spectrum.header.stamp_ns))
         return out
 
-    def _cloud_message(self, stamp_ns: int):
-        return topics.SPECTRAL_CLOUD.key, to_message(self.cloud, stamp_ns=stamp_ns, scan_id=self.scan_id)
+    def _cloud_messages(self, stamp_ns: int):
+        """The 4D cloud, and the same as a foxglove.PointCloud for viewers (Foxglove's 3D panel, Rerun's
+        MCAP loader) carrying `point_bands` evenly spaced bands as fields (0: every band)."""
+        b = self.cloud.wavelengths_nm.size
+        n = self.params.point_bands
+        bands = None if n == 0 or n >= b else np.unique(np.linspace(0, b - 1, n).round().astype(int))
+        points = to_point_cloud(self.cloud, stamp_ns=stamp_ns, frame_id=self.frame_id, bands=bands)
+        return [(topics.SPECTRAL_CLOUD.key, to_message(self.cloud, stamp_ns=stamp_ns, scan_id=self.scan_id)),
+                (topics.SPECTRAL_POINTS.key, points)]

@@ -58,6 +58,8 @@ ARM_POSE = Topic("prospect/arm/pose", PoseInFrame, "arm tool frame for Foxglove"
 TF = Topic("prospect/tf", FrameTransform, "frame transforms")
 ASSOCIATION = Topic("prospect/association", pb.Association, "points inside the acceptance cone")
 SPECTRAL_CLOUD = Topic("prospect/cloud/spectral", pb.SpectralCloud, "the 4D cloud")
+SPECTRAL_POINTS = Topic("prospect/cloud/spectral/points", PointCloud,
+                        "the 4D cloud for viewers: xyz, pseudo-colour, count, reflectance of chosen bands")
 ACQUISITION = Topic("prospect/acquisition", pb.Acquisition, "probe pose and ToF of one acquisition")
 ESTOP = Topic("prospect/estop", pb.EStop, "every actuator node stops within one cycle")
 CONTACT = Topic("prospect/safety/contact", pb.Contact,
@@ -67,7 +69,7 @@ CATALOGUE: tuple[Topic, ...] = (
     CLOCK, HEALTH, NODE_INFO, NODE_ERROR, SCAN_COMMAND, SCAN_PROGRESS, ESTOP, SERVO_COMMAND, SERVO_STATE,
     STEWART_TARGET, STEWART_MEASURED, TOF_REQUEST, TOF_RANGES, LAMP_COMMAND, LAMP_STATE, SPECTRUM_REQUEST, SPECTRUM_RAW,
     SPECTRUM_REFERENCE, SPECTRUM_CALIBRATED, CAMERA_REQUEST, CAMERA_POINTS, OBJECT_CLOUD, PLAN, OCCUPANCY, ARM_COMMAND,
-    ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD, CONTACT,
+    ARM_STATE, ARM_POSE, TF, ACQUISITION, ASSOCIATION, SPECTRAL_CLOUD, SPECTRAL_POINTS, CONTACT,
 )
 
 register(*CATALOGUE)

@@ -54,6 +54,7 @@ def point_cloud(points: np.ndarray, *, stamp_ns: int, frame_id: str, colors: np.
         packed[f"f{i}"] = np.asarray(values, dtype=np.float32)
     msg = PointCloud(frame_id=frame_id, point_stride=packed.dtype.itemsize, data=packed.tobytes())
     set_stamp(msg.timestamp, stamp_ns)
+    msg.pose.position.SetInParent()  # the origin, present: a pose without a position is no pose (rerun rrd verify)
     msg.pose.orientation.w = 1.0
     for i, name in enumerate("xyz"):
         msg.fields.add(name=name, offset=8 * i, type=PackedElementField.FLOAT64)

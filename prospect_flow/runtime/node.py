@@ -324,12 +324,13 @@ class NodeHost:
         self.handler_errors = 0
         # what the node instance declares (its class's declaration, or narrowed by its config)
         self.inputs, self.outputs = tuple(self.node.inputs), tuple(self.node.outputs)
+        # who owns which topic: from every NodeInfo (as an input of the node's, or on the side); set before
+        # subscribing, since a live sample may arrive (on the transport's thread) before __init__ returns
+        self._info_is_input = any(topics.intersects(p, topics.NODE_INFO.key) for p in self.inputs)
         self._subs = [
             bus.subscribe(pattern, self._on_envelope, urgent=pattern in self.node.urgent_inputs)
             for pattern in self.inputs
         ]
-        # who owns which topic: from every NodeInfo (as an input of the node's, or on the side)
-        self._info_is_input = any(topics.intersects(p, topics.NODE_INFO.key) for p in self.inputs)
         if not self._info_is_input:
             self._subs.append(bus.subscribe(topics.NODE_INFO.key, self._on_info))
 

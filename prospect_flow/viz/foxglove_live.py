@@ -134,7 +134,9 @@ def layout_json() -> str:
 
     three_d = fl.ThreeDeePanel(title="rig", config=fl.ThreeDeeConfig(
         follow_tf="base", topics={
-            f"{topics.OBJECT_CLOUD.key}": fl.BaseRendererPointCloudTopicSettings(visible=True, point_size=3),
+            f"{topics.OBJECT_CLOUD.key}": fl.BaseRendererPointCloudTopicSettings(visible=False, point_size=3),
+            f"{topics.SPECTRAL_POINTS.key}": fl.BaseRendererPointCloudTopicSettings(
+                visible=True, point_size=4, color_mode="rgba-fields"),
             f"{topics.CAMERA_POINTS.key}": fl.BaseRendererPointCloudTopicSettings(visible=False, point_size=2),
             f"{topics.ARM_POSE.key}": fl.BaseRendererPoseTopicSettings(visible=True, type="axis", axis_scale=0.5),
         }))
