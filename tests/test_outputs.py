@@ -379,3 +379,19 @@ def test_info_into_a_closed_pipe_exits_quietly(scan):
     shell = subprocess.run(f"'{sys.executable}' -m prospect_flow info '{scan[0]}' | head -1", shell=True,
                            capture_output=True, text=True, timeout=60)
     assert shell.stdout.startswith("file:") and shell.stderr == ""
+
+
+def test_scan_refuses_to_write_its_resolved_document_over_its_config(tmp_path, capsys):
+    from prospect_flow.apps.cli import main
+
+    out = tmp_path / "scan"
+    out.mkdir()
+    config = out / "scan.toml"
+    assert main(["scan", "--print-config"]) == 0
+    config.write_text(capsys.readouterr().out)
+    before = config.read_bytes()
+    link = tmp_path / "mine.toml"
+    link.symlink_to(config)
+    assert main(["scan", "--config", str(link), "--out", str(out), "--in-process"]) == 2
+    assert "is where this scan writes its resolved document" in capsys.readouterr().err
+    assert config.read_bytes() == before

@@ -387,6 +387,12 @@ def cmd_scan(args) -> int:
     from prospect_flow.rig.document import load_document
     from prospect_flow.runtime.supervisor import Stopped, stop_on_signals
 
+    if args.config is not None and not args.print_config:  # the scan writes its resolved document beside the recording
+        from prospect_flow.runtime.outputs import same_file
+
+        if same_file(args.config, args.out / "scan.toml"):
+            raise ConfigError(f"--config {args.config} is where this scan writes its resolved document "
+                              f"({args.out / 'scan.toml'}): give another --out, or copy the file")
     document = load_document(args.config) if args.config is not None else None
     if args.print_config:
         doc = scan_document(document, scene=args.scene, mode=args.mode, voxel_m=args.voxel, seed=args.seed,

@@ -34,8 +34,10 @@ def in_process(doc: ScanDocument, recording: Path) -> InProcessGroup:
 
 
 def write_document(doc: ScanDocument, directory: Path) -> Path:
+    from prospect_flow.runtime.outputs import write_atomic
+
     path = directory / DOCUMENT_FILE
-    path.write_text(doc.to_toml())
+    write_atomic(path, doc.to_toml().encode(), force=True)  # a symlink there is replaced, never followed
     return path
 
 
