@@ -296,6 +296,7 @@ class Sequencer(Node):
         self.bodies = EndEffectorBodies.from_geometry(self.geometry)
         self.skips: Counter[int] = Counter()
         self.viewpoint: int | None = None  # the viewpoint being acquired
+        self.last_done: pb.Viewpoint | None = None  # acquired last (again after a recorder loss)
         self.failing: StepFailed | None = None  # why it is being skipped (a contact reported meanwhile replaces it)
 
     # -- the node ------------------------------------------------------------------------------
@@ -520,14 +521,17 @@ class Sequencer(Node):
             trouble = self.watchdog.recorder.trouble()
             if trouble:  # nothing is acquired that would not be recorded
                 yield from self._wait_for_recorder(vp.index, trouble)
+                yield from self._reacquire_last(vp)
             for attempt in (1, 2):
                 try:
                     yield from self._viewpoint(vp)
+                    self.last_done = vp
                     return
                 except RecorderLost as e:
                     if attempt == 2:
                         raise _Abort(pb.SKIP_RECORDER, f"{e.why} (again, at viewpoint {vp.index})") from None
                     yield from self._wait_for_recorder(vp.index, e.why)
+                    yield from self._reacquire_last(vp)
                 except DeviceLost as e:
                     if attempt == 2:
                         raise
@@ -550,6 +554,19 @@ class Sequencer(Node):
                     return
         finally:
             self.viewpoint = None
+
+    def _reacquire_last(self, current: pb.Viewpoint) -> Generator[Step, list, None]:
+        """After a recorder came back: acquire the viewpoint done last before it went again — its samples
+        may have been in the chunk the old recorder never wrote, or published while none ran."""
+        last, self.last_done = self.last_done, None
+        if last is None:
+            return
+        self.summary["done"] -= 1  # done again below: counted once
+        yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=last.index, node="recorder",
+                                   detail=f"acquiring viewpoint {last.index} again: its samples may not have "
+                                          "reached the disk")])
+        yield from self._acquire(last)
+        self.viewpoint = current.index
 
     def _wait_for(self, node: str, viewpoint: int) -> Generator[Step, list, None]:
         """Lamps off and the platform to its safe pose (sent, not awaited), then wait for `node`."""

@@ -100,11 +100,11 @@ def test_an_estop_during_the_scan_stops_it_and_nothing_moves_after(tmp_path):
 def test_a_failing_recorder_pauses_the_scan_which_goes_on_when_one_writes_again(tmp_path):
     """Live behaviour on the in-process bus: the test plays the other nodes' heartbeats (so the scan is
     'live' and may wait) and the recorder's failing, then healthy, Health."""
-    events = []
+    failed = []
 
     def on_progress(msg, bus):
-        events.append(msg)
-        if msg.state == pb.SCAN_VIEWPOINT_DONE and msg.header.viewpoint_index == 1 and len(events) < 100:
+        if msg.state == pb.SCAN_VIEWPOINT_DONE and msg.header.viewpoint_index == 1 and not failed:
+            failed.append(msg)
             bus.publish(topics.HEALTH.key_for("sim"), _health("sim"))
             bus.publish(topics.HEALTH.key_for("recorder"), _health(
                 "recorder", received=1, processed=1, error="No space left on device", segment="scan.mcap"))
@@ -117,16 +117,19 @@ def test_a_failing_recorder_pauses_the_scan_which_goes_on_when_one_writes_again(
     (waiting,) = [p for p in progress if p.state == pb.SCAN_WAITING]
     assert waiting.node == "recorder" and waiting.skip == pb.SKIP_RECORDER
     assert waiting.detail.startswith("the recorder stopped writing: No space left on device: lamps off, safe pose")
-    resumed = progress[progress.index(waiting) + 1]
+    resumed, again = progress[progress.index(waiting) + 1: progress.index(waiting) + 3]
     assert resumed.state == pb.SCAN_ACQUIRING and resumed.node == "recorder"
     assert "writes again to scan.1.mcap" in resumed.detail
+    # the viewpoint done last before the recorder failed is acquired again: its samples may be lost
+    assert again.state == pb.SCAN_ACQUIRING and again.header.viewpoint_index == 1
+    assert again.detail.startswith("acquiring viewpoint 1 again")
     # lamps off and the safe pose were sent with the pause, before anything else moved
     at = log.index((topics.SCAN_PROGRESS.key, waiting))
     assert log[at + 1][0] in (topics.STEWART_TARGET.key, topics.LAMP_STATE.key)
     end = progress[-1]
     assert end.state == pb.SCAN_FINISHED and end.done == 4 and end.skipped == 0
     acquired = [m.header.viewpoint_index for t, m in log if t == topics.ACQUISITION.key]
-    assert len(acquired) == 4 and len(set(acquired)) == 4  # the paused viewpoint acquired once, after the pause
+    assert acquired == [0, 1, 1, 2, 3]  # 1 again after the pause; 2 (paused before it) once, after it
 
 
 def test_an_in_process_scan_short_of_disk_aborts_at_once(tmp_path):

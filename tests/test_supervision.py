@@ -437,11 +437,14 @@ def test_a_recorder_killed_mid_scan_is_restarted_and_nothing_after_the_restart_i
           f"{len(observer.seen)} observed; acquisitions lost: viewpoints {lost_viewpoints}")
     assert after == []
     assert max(before, default=0) < 1.0
-    if lost_viewpoints:  # the summary says so
-        assert any(re.match(rf"WARNING: {len(lost_viewpoints)} of the \d+ acquisitions are not in the recording",
-                            line) for line in scan.stdout)
-    assert set(observer.acquisitions.values()) == {v.index for v in plan.viewpoints if v.feasible}  # all acquired
+    feasible = {v.index for v in plan.viewpoints if v.feasible}
+    assert set(observer.acquisitions.values()) == feasible  # all acquired
     assert len(lost_viewpoints) <= 2  # the unflushed chunk's, and one acquired before the pause
+    # the sequencer acquires the viewpoint done last before the pause again: every one is in the recording
+    recorded_viewpoints = {e.decode().header.viewpoint_index for s in segments
+                           for e in _messages(s, topics.ACQUISITION.key)}
+    assert recorded_viewpoints == feasible, sorted(feasible - recorded_viewpoints)
+    assert not any("acquisitions are not in the recording" in line for line in scan.stdout)
 
 
 # -- bad samples and the e-stop ---------------------------------------------------------------------------
