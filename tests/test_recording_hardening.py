@@ -106,7 +106,9 @@ def test_a_scan_with_impostors_checks_views_and_replays_like_the_original(impost
     out = tmp_path / "re.mcap"
     result = reprocess_recording(path, out, REPLAYED).result
     divergence, compared = verify(path, out, result.derived_patterns())
-    assert divergence is None and sum(compared.values()) == 58
+    with RecordingReader(path) as r:  # every derived message the live scan recorded, compared
+        derived = sum(1 for _ in r.messages(list(result.derived_patterns())))
+    assert divergence is None and sum(compared.values()) == derived > 50
     from prospect_flow.viz.rerun_view import build_view
 
     stats = build_view(path, tmp_path / "v.rrd")
