@@ -362,7 +362,9 @@ def test_a_forger_on_the_bus_during_a_live_scan_changes_nothing(router, tmp_path
     late = [e.topic for e in recorded if e.stamp_ns >= 2**61]
     assert late == [topics.CLOCK.key]  # only the forged sample itself: nothing was stamped after it
     assert sum(_is_forged(e) for e in recorded) == 5
-    assert refused["sequencer"] >= 1 and refused["calibrator"] >= 1  # counted on the health topic
+    # counted on the health topic (the calibrator's count may come after its last recorded heartbeat: that it
+    # refused them shows below, one calibrated spectrum per acquisition)
+    assert refused["sequencer"] >= 1
     counts = Counter(e.topic for e in recorded)
     assert counts[topics.SPECTRUM_CALIBRATED.key] == counts[topics.ACQUISITION.key] == 5  # finding 2: one each
     # the calibrated spectra and the 4D cloud are what the real spectra alone give
@@ -400,10 +402,12 @@ PUBLISH = textwrap.dedent("""
 
 def test_through_the_secured_router_a_role_without_publish_rights_never_delivers_a_forged_sample(tmp_path):
     """The router drops an observer's clock and spectra before any node host sees them, whatever session
-    id its attachment claims; the default `prospect security-config` protects only the actuator keys,
-    so this rig's policy names the writers of the clock and the raw spectra."""
+    id its attachment claims: the default `prospect security-config` names the writers of the clock and
+    of every device answer (here the ToF ranges are left open, to show what an open key lets through)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    writers = {**DEFAULT_WRITERS, topics.CLOCK.key: ("sim",), topics.SPECTRUM_RAW.key: ("sim", "spectrometer")}
+    assert DEFAULT_WRITERS[topics.CLOCK.key] == ("sim",)
+    assert DEFAULT_WRITERS[topics.SPECTRUM_RAW.key] == ("sim", "spectrometer")
+    writers = {k: v for k, v in DEFAULT_WRITERS.items() if k != topics.TOF_RANGES.key}
     paths = write_security_config(tmp_path / "sec", listen=endpoint, policy=AccessPolicy(writers=writers))
     router = spawn("router", "--zenoh-config", str(paths["router"]))
     try:

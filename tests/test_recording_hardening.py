@@ -239,7 +239,7 @@ def test_crafted_files_have_the_sizes_of_the_findings(crafted):
 
 
 DRIVER = r"""
-import resource, sys
+import sys
 from prospect_flow.apps.cli import main
 
 tool, out, files = sys.argv[1], sys.argv[2], sys.argv[3:]
@@ -249,7 +249,8 @@ for i, f in enumerate(files):
             "view": ["view", f, "--save", f"{out}/{i}.rrd"]}[tool]
     print(f"@@begin {f}", file=sys.stderr, flush=True)
     rc = main(args)
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # VmHWM: this process's own peak (ru_maxrss keeps the parent's across fork + exec: a big pytest's)
+    rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
     print(f"@@end rc={rc} maxrss_kib={rss}", file=sys.stderr, flush=True)
 """
 PEAK_RSS_LIMIT_KIB = 700 * 1024  # the tools' own baseline (replay: ~350 MB with the planner), far under a bomb
