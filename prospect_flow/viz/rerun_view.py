@@ -25,9 +25,7 @@ from prospect_flow.messages import from_ndarray, pb, repeated_array
 from prospect_flow.messages.geometry import cloud_points, from_pose
 from prospect_flow.runtime.outputs import check_output, write_atomic
 from prospect_flow.runtime.recording.reader import RecordingReader
-
-PSEUDO_RGB_NM = (650.0, 580.0, 520.0)  # bands shown as red, green, blue
-UNOBSERVED_RGB = (128, 128, 128)
+from prospect_flow.spectral.colour import PSEUDO_RGB_NM, UNOBSERVED_RGB, pseudo_colour  # noqa: F401 (re-exported)
 
 
 @dataclass
@@ -40,15 +38,6 @@ class ViewStats:
 
     def count(self, entity: str) -> None:
         self.logged[entity] = self.logged.get(entity, 0) + 1
-
-
-def pseudo_colour(reflectance: np.ndarray, wavelengths_nm: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """(N, B) reflectance -> (N, 3) uint8 from the bands nearest PSEUDO_RGB_NM; unobserved grey."""
-    bands = [int(np.argmin(np.abs(wavelengths_nm - nm))) for nm in PSEUDO_RGB_NM]
-    rgb = np.nan_to_num(reflectance[:, bands], nan=0.0)
-    colours = (np.clip(rgb, 0.0, 1.0) * 255).astype(np.uint8)
-    colours[np.asarray(count) == 0] = UNOBSERVED_RGB
-    return colours
 
 
 def _spectrum_strip(wl: np.ndarray, values: np.ndarray) -> np.ndarray:
