@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+import prospect_flow  # noqa: F401  (first: it pins the floating point before numpy loads, _determinism.py)
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

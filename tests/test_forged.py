@@ -362,9 +362,8 @@ def test_a_forger_on_the_bus_during_a_live_scan_changes_nothing(router, tmp_path
     late = [e.topic for e in recorded if e.stamp_ns >= 2**61]
     assert late == [topics.CLOCK.key]  # only the forged sample itself: nothing was stamped after it
     assert sum(_is_forged(e) for e in recorded) == 5
-    # counted on the health topic (the calibrator's count may come after its last recorded heartbeat: that it
-    # refused them shows below, one calibrated spectrum per acquisition)
-    assert refused["sequencer"] >= 1
+    # counted on the health topic (each node's last heartbeat, on its way out, carries its final counts)
+    assert refused["sequencer"] >= 1 and refused["calibrator"] == 5
     counts = Counter(e.topic for e in recorded)
     assert counts[topics.SPECTRUM_CALIBRATED.key] == counts[topics.ACQUISITION.key] == 5  # finding 2: one each
     # the calibrated spectra and the 4D cloud are what the real spectra alone give

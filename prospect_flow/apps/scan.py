@@ -243,9 +243,18 @@ def _drive(doc: ScanDocument, recording: Path, start: pb.ScanCommand, ended: thr
         return [], list(group.segments)
     with graph.processes(doc, recording, log=log, connect=connect, prefixes=prefixes,
                          zenoh_config=zenoh_config) as group:
-        answered = threading.Event()  # the annotator answers the scan's end with the 4D cloud, or says why not
-        for key in (topics.SPECTRAL_CLOUD.key, topics.NODE_ERROR.key_for("annotator")):
-            group.bus.subscribe(key, lambda env: answered.set())
+        # the annotator answers the scan's end with the 4D cloud in both its forms, or says why not
+        answered = threading.Event()
+        answers: set[str] = set()
+        cloud_keys = {topics.SPECTRAL_CLOUD.key, topics.SPECTRAL_POINTS.key}
+
+        def on_answer(env):
+            answers.add(env.topic)
+            if env.topic not in cloud_keys or cloud_keys <= answers:
+                answered.set()
+
+        for key in (*sorted(cloud_keys), topics.NODE_ERROR.key_for("annotator")):
+            group.bus.subscribe(key, on_answer)
         for key, handler in handlers.items():
             group.bus.subscribe(key, handler)
         group.bus.publish(topics.SCAN_COMMAND.key, start)

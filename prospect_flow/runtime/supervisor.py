@@ -198,7 +198,8 @@ class NodeProcess:
 
 
 def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> None:
-    """Host one node over Zenoh until `stop` (or its supervisor's death), with a heartbeat once a second."""
+    """Host one node over Zenoh until `stop` (or its supervisor's death), with a heartbeat once a second
+    and a last one on the way out."""
     stop_with_supervisor(stop)
     with ZenohBus(zenoh) as bus:
         proc = NodeProcess(spec, bus)
@@ -206,6 +207,7 @@ def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> No
             bus.run_on_worker(proc.beat)
             while not stop.wait(HEARTBEAT_S):
                 bus.run_on_worker(proc.beat)
+            bus.run_on_worker(proc.beat)  # the counters as they end (the recorder stops after the nodes)
         finally:
             proc.close()
 
