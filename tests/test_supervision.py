@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import sys
+import textwrap
 import threading
 import time
 from pathlib import Path
@@ -470,3 +471,23 @@ def test_a_garbage_scan_event_and_an_estop_give_a_summary_and_exit_3(tmp_path, s
     assert scan.stdout[-1] == "scan stopped by e-stop: test_supervision pressed it"
     assert (scan.out / "scan.rrd").exists() or any("no Rerun view of" in line for line in scan.stderr)
     assert scan.leftovers() == []
+
+
+def test_a_stop_signal_delivered_to_another_thread_still_stops_the_main_threads_wait():
+    """The kernel may deliver a process-directed SIGTERM (the parent-death one) to any thread: Zenoh's.
+    A bare Event.wait() in the main thread would never run the handler; Stop.wait polls."""
+    code = textwrap.dedent("""
+        import signal, threading, time
+        from prospect_flow.runtime.supervisor import stop_on_signals
+        stop = stop_on_signals()
+        def other():
+            time.sleep(0.3)
+            signal.pthread_kill(threading.get_ident(), signal.SIGTERM)  # to this thread, not the main one
+        threading.Thread(target=other).start()
+        t = time.monotonic()
+        stop.wait()
+        print(stop.name, round(time.monotonic() - t, 1))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    name, waited = out.stdout.split()
+    assert name == "SIGTERM" and float(waited) < 2.0

@@ -36,6 +36,7 @@ HEARTBEAT_S = 1.0
 SUPERVISOR_ENV = "PROSPECT_SUPERVISOR_PID"  # in a group's children: the process they stop with
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+SIGNAL_POLL_S = 0.2
 _WATCH_S = 0.5  # how often a child without PR_SET_PDEATHSIG looks for its supervisor
 RECORDER = "recorder"
 
@@ -86,6 +87,17 @@ class Stop(threading.Event):
         if self.escalate and not self._raised and (again or not self._graceful):
             self._raised = True  # once: the unwinding (closing files, stopping children) runs to its end
             raise Stopped(self.signum)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """As Event.wait; without a timeout, in the main thread, it wakes every SIGNAL_POLL_S: the kernel
+        may deliver a signal (a parent-death SIGTERM) to another thread (Zenoh's), and then the blocked
+        main thread would never run the handler that sets this event (seen: a recorder left running
+        after its scan was SIGKILLed, one run in three)."""
+        if timeout is not None or threading.current_thread() is not threading.main_thread():
+            return super().wait(timeout)
+        while not super().wait(SIGNAL_POLL_S):
+            pass
+        return True
 
     @contextlib.contextmanager
     def graceful(self) -> Iterator[Stop]:
