@@ -12,10 +12,11 @@ python=${PYTHON:-python3}
   || { echo "setup: prospect_flow needs Python >= 3.11 (found $("$python" --version))" >&2; exit 1; }
 
 # system packages: libusb-1.0 (open3d loads it at import); with --dev, iproute2 (the multi-host
-# test makes network namespaces)
+# test makes network namespaces) and Node.js with npm (Foxglove's TypeScript MCAP reader in tests)
 need=()
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need+=(libusb-1.0-0)
 [ -n "$extras" ] && ! command -v ip >/dev/null && need+=(iproute2)
+[ -n "$extras" ] && ! command -v npm >/dev/null && need+=(nodejs npm)
 if [ ${#need[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null; then
     sudo=""; [ "$(id -u)" -ne 0 ] && sudo="sudo"
@@ -31,3 +32,6 @@ fi
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 .venv/bin/python -m pip install -q -e ".${extras}"
+if [ -n "$extras" ]; then  # the pinned TypeScript reader (tests/ts_reader/package-lock.json)
+  (cd tests/ts_reader && npm ci --silent --no-audit --no-fund)
+fi
