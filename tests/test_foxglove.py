@@ -141,3 +141,53 @@ def test_prospect_foxglove_bridges_a_live_zenoh_bus_until_stopped(zenoh_port):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_every_message_of_a_replayed_recording_reaches_a_subscribed_client_with_its_schema_name():
+    """The committed checker scan, published twice through the bridge: the first pass makes every channel
+    (the client subscribes to each as it is advertised), the second must arrive whole, message for
+    message, under the catalogue's schema names."""
+    from collections import Counter
+    from pathlib import Path
+
+    from prospect_flow.runtime.recording.reader import RecordingReader
+
+    path = Path(__file__).resolve().parents[1] / "recordings" / "scan-checker.mcap"
+    with RecordingReader(path) as r:
+        recorded = [rec.envelope for rec in r.messages()]
+    bus = InProcessBus()
+    with FoxgloveBridge(bus, BridgeConfig(port=0)) as bridge, \
+            connect(bridge.url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+        _recv_json(ws, "serverInfo")
+        for env in recorded:
+            bus.publish_envelope(env)
+        bus.run_until_idle()
+        channels: dict[int, dict] = {}
+        wanted = {env.topic for env in recorded}
+        deadline = time.monotonic() + 10
+        while {c["topic"] for c in channels.values()} != wanted and time.monotonic() < deadline:
+            for c in _recv_json(ws, "advertise")["channels"]:
+                channels[c["id"]] = c
+        assert {c["topic"] for c in channels.values()} == wanted
+        for c in channels.values():
+            assert c["schemaName"] == recorded[[e.topic for e in recorded].index(c["topic"])].schema
+            assert c["encoding"] == "protobuf"
+        subs = {i: c for i, c in enumerate(channels.values())}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": c["id"]}
+                                                                 for i, c in subs.items()]}))
+        time.sleep(0.5)  # the server takes the subscriptions
+        for env in recorded:
+            bus.publish_envelope(env)
+        bus.run_until_idle()
+        got: list[tuple[str, bytes]] = []
+        with pytest.raises(TimeoutError):
+            while True:
+                sub, _, payload = _recv_data(ws, timeout_s=3.0) if len(got) < len(recorded) else \
+                    _recv_data(ws, timeout_s=0.5)
+                got.append((subs[sub]["topic"], payload))
+    assert Counter(t for t, _ in got) == Counter(e.topic for e in recorded)
+    by_topic = {}
+    for t, payload in got:
+        by_topic.setdefault(t, []).append(payload)
+    for topic, payloads in by_topic.items():
+        assert payloads == [e.payload for e in recorded if e.topic == topic], topic
