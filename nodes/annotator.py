@@ -14,7 +14,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.messages import pb, repeated_array, to_ndarray
 from prospect_flow.messages.geometry import cloud_points, from_pose
-from prospect_flow.runtime.config import Bound, check_bounds
+from prospect_flow.runtime.config import Bound, check_settings, setting
 from prospect_flow.runtime.node import Node
 from prospect_flow.spectral.association import DEFAULT_EPSILON_M, DEFAULT_NA, ConeAssociator
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
@@ -23,27 +23,25 @@ from prospect_flow.spectral.colour import to_point_cloud
 ERRORS = topics.NODE_ERROR.key_for("annotator")
 
 
-_BOUNDS = {
-    "na": Bound(hi=0.95, positive=True, why="the fiber's NA is 0.50"),  # the same limit as sim.spectrometer.na
-    "epsilon_m": Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"),
-    "cloud_every": Bound(0, 100_000, why="more acquisitions than a scan has; 0: only at the end"),
-    "point_bands": Bound(0, 4096, why="a spectrometer's pixels"),
-}
-
-
 @dataclass(frozen=True, slots=True)
 class Params:
-    na: float = DEFAULT_NA  # fiber numerical aperture: cone half-angle asin(NA)
-    epsilon_m: float = DEFAULT_EPSILON_M  # cone depth = max ToF range + epsilon
-    cloud_every: int = 0  # also publish the 4D cloud every N acquisitions (0: only at the end)
-    point_bands: int = 32  # bands carried by the viewers' point cloud (prospect/cloud/spectral/points); 0: all
+    # the same limit as sim.spectrometer.na
+    na: float = setting(DEFAULT_NA, "fiber numerical aperture: the acceptance cone's half-angle is asin(NA)",
+                        bound=Bound(hi=0.95, positive=True, why="the fiber's NA is 0.50"))
+    epsilon_m: float = setting(DEFAULT_EPSILON_M, "cone depth beyond the farthest ToF range (subsurface margin)",
+                               bound=Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"))
+    cloud_every: int = setting(0, "also publish the 4D cloud every N acquisitions (0: only at the end)",
+                               bound=Bound(0, 100_000, why="more acquisitions than a scan has; 0: only at the end"))
+    point_bands: int = setting(32, "bands carried by the viewers' point cloud (prospect/cloud/spectral/points); "
+                               "0: all", bound=Bound(0, 4096, why="a spectrometer's pixels"))
 
     def __post_init__(self) -> None:
-        check_bounds(self, _BOUNDS)
+        check_settings(self)
 
 
 class Annotator(Node):
     name = "annotator"
+    description = "calibrated spectrum + acquisition -> the points inside the probe's acceptance cone -> the 4D cloud"
     inputs = (topics.OBJECT_CLOUD.key, topics.ACQUISITION.key, topics.SPECTRUM_CALIBRATED.key, topics.SCAN_PROGRESS.key)
     outputs = (topics.ASSOCIATION.key, topics.SPECTRAL_CLOUD.key, topics.SPECTRAL_POINTS.key, ERRORS)
     Params = Params

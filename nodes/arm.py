@@ -15,6 +15,7 @@ from prospect_flow.nodes.devices import ArmHandler, DeviceNode, Handlers
 
 class ArmNode(DeviceNode):
     name = "arm"
+    description = "the robot arm of the document's [arm] backend (a UR arm over RTDE, or sim)"
     inputs = (topics.ARM_COMMAND.key, topics.ESTOP.key)
     urgent_inputs = (topics.ESTOP.key,)  # stops a move in progress (URArm.stop() is thread-safe)
     outputs = (topics.ARM_STATE.key, topics.TF.key, topics.ARM_POSE.key, topics.NODE_ERROR.key_for("arm"))

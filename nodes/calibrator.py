@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from prospect_flow import topics
 from prospect_flow.errors import CalibrationError
 from prospect_flow.messages import pb, repeated_array, set_repeated
-from prospect_flow.runtime.config import Bound
+from prospect_flow.runtime.config import Bound, check_settings, setting
 from prospect_flow.runtime.node import Node
 from prospect_flow.spectral import calibration as cal
 
@@ -22,10 +22,12 @@ _KINDS = {pb.SPECTRUM_DARK: cal.ReferenceKind.DARK, pb.SPECTRUM_WHITE: cal.Refer
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    captures: int = cal.DEFAULT_CAPTURES  # median over N captures at the same integration time (paper)
+    captures: int = setting(cal.DEFAULT_CAPTURES, "a reference is the median of this many captures at the same "
+                            "integration time (paper: 10)",
+                            bound=Bound(1, 1000, why="the paper takes the median of 10"))
 
     def __post_init__(self) -> None:
-        Bound(1, 1000, why="the paper takes the median of 10").check("captures", self.captures)
+        check_settings(self)
 
 
 def raw_from_message(msg: pb.RawSpectrum) -> cal.RawSpectrum:
@@ -41,6 +43,7 @@ def raw_from_message(msg: pb.RawSpectrum) -> cal.RawSpectrum:
 
 class Calibrator(Node):
     name = "calibrator"
+    description = "raw dark/white captures -> median references; raw samples -> reflectance"
     inputs = (topics.SPECTRUM_RAW.key,)
     outputs = (topics.SPECTRUM_REFERENCE.key, topics.SPECTRUM_CALIBRATED.key, topics.NODE_ERROR.key_for("calibrator"))
     Params = Params

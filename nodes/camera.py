@@ -15,6 +15,7 @@ from prospect_flow.rig.config import CameraBackend
 
 class CameraNode(DeviceNode):
     name = "camera"
+    description = "the depth camera of the document's [camera] backend: one point cloud per request"
     inputs = (topics.CAMERA_REQUEST.key,)
     outputs = (topics.CAMERA_POINTS.key, topics.TF.key, topics.NODE_ERROR.key_for("camera"))
 

@@ -14,6 +14,7 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.messages import pb, set_repeated
 from prospect_flow.rig.document import node_document
+from prospect_flow.runtime.config import setting
 from prospect_flow.runtime.node import Node
 
 H, C, KB = 6.626e-34, 2.998e8, 1.381e-23
@@ -41,19 +42,20 @@ def target_reflectance(wl_nm: np.ndarray, iron_fraction: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    period_ms: int = 50
-    references: int = 10
-    samples: int = 40
-    bands: int = 256
-    integration_time_us: int = 20_000
-    max_count: float = 65535.0
-    dark_level: float = 1500.0
-    signal_counts: float = 40_000.0
-    read_noise: float = 12.0
+    period_ms: int = setting(50, "clock time from one capture to the next")
+    references: int = setting(10, "dark captures, then as many white captures, before the samples")
+    samples: int = setting(40, "sample captures after the references")
+    bands: int = setting(256, "pixels of the spectrum, 500-1100 nm")
+    integration_time_us: int = setting(20_000, "integration time of every capture (the signal scales with it)")
+    max_count: float = setting(65535.0, "the detector's full scale: counts clip here", unit="counts")
+    dark_level: float = setting(1500.0, "dark offset of every pixel", unit="counts")
+    signal_counts: float = setting(40_000.0, "white-reference signal at the peak, at 20 ms", unit="counts")
+    read_noise: float = setting(12.0, "read noise, standard deviation (shot noise is added too)", unit="counts")
 
 
 class DemoSpectrometer(Node):
     name = "demo_spectrometer"
+    description = "a synthetic spectrometer driven by the clock topic: dark, white, then sample frames (prospect demo)"
     inputs = (topics.CLOCK.key,)
     outputs = (topics.SPECTRUM_RAW.key,)
     Params = Params

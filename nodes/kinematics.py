@@ -25,6 +25,7 @@ ERRORS = topics.NODE_ERROR.key_for("kinematics")
 
 class Kinematics(Node):
     name = "kinematics"
+    description = "platform pose -> servo goals by IK (unreachable poses refused); servo angles -> measured pose by FK"
     inputs = (topics.STEWART_TARGET.key, topics.SERVO_STATE.key)
     outputs = (topics.SERVO_COMMAND.key, topics.STEWART_MEASURED.key, topics.TF.key, ERRORS)
     Params = NoParams  # the geometry and servo calibration are the scan document's [stewart]

@@ -22,49 +22,46 @@ from prospect_flow.planning.motions import MotionConfig, Route, plan_route
 from prospect_flow.planning.preprocess import PreprocessConfig, PreprocessResult, preprocess
 from prospect_flow.planning.viewpoints import DropReason, PlanConfig, PlanMode, plan_viewpoints
 from prospect_flow.rig.document import node_document
-from prospect_flow.runtime.config import Bound, check_bounds
+from prospect_flow.runtime.config import Bound, check_settings, setting
 from prospect_flow.runtime.node import Node
 
 ERRORS = topics.NODE_ERROR.key_for("planner")
 
 
-# lengths in m: the UR3e reaches 0.5 m, so no distance the probe keeps or retreats is longer
-_BOUNDS = {
-    "voxel_m": Bound(1e-3, 1.0, positive=True, why="one viewpoint per voxel: the paper's are 1 and 5 cm"),
-    "scan_distance_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
-    # finer than the depth camera's ~1 mm noise only multiplies the points
-    "cloud_voxel_m": Bound(1e-4, 1.0, positive=True, why="a larger cell holds the whole scene"),
-    "crop_min_z_m": Bound(-10.0, 10.0, why="the scene is within metres of the arm base"),
-    "clearance_m": Bound(0, 0.1, why="the probe stands 3 cm from the surface: a wider margin leaves no viewpoint"),
-    "occupancy_resolution_m": Bound(1e-3, 0.1, positive=True, why="the platform's radius is 65 mm"),
-    "occupancy_behind_m": Bound(0, 0.5, why="no object on the table is deeper"),
-    "standoff_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
-}
 MAX_CELLS_BEHIND = 100  # cells filled behind every point seen: memory grows with the camera's points × this
+_REACH = "the UR3e reaches 0.5 m"  # so no distance the probe keeps or retreats is longer
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    # arm-assisted (the default: it measured better on every scene) | normal (Algorithm 1, arm vertical)
-    # | three-axis | no-rotation (the paper's ablations)
-    mode: str = "arm-assisted"
-    voxel_m: float = 0.05  # paper's sparse scans: 5 cm
-    scan_distance_m: float = 0.03
-    cloud_voxel_m: float = 0.002  # resolution of the object cloud the 4D cloud is built on
-    crop_min_z_m: float = -1.0  # camera points below this (arm base frame) are discarded
-    clearance_m: float = 0.005  # least distance of the end effector to what the camera saw
-    occupancy_resolution_m: float = 0.005  # cells of what the camera saw
-    occupancy_behind_m: float = 0.05  # counted occupied behind every point seen (its hidden side)
-    order: str = "travel"  # travel: nearest neighbour + 2-opt on the arm's transit time | plan: Algorithm 1's
-    standoff_m: float = 0.05  # the arm retreats this far along the probe axis before a transit
+    mode: str = setting("arm-assisted", "arm-assisted: the arm tilts the Stewart base toward the normal, the "
+                        "platform the rest (measured best on every scene); normal: Algorithm 1, arm vertical; "
+                        "three-axis (normals up), no-rotation: the paper's ablations",
+                        choices=tuple(m.value for m in PlanMode))
+    voxel_m: float = setting(0.05, "one viewpoint per voxel of this size (paper's sparse scans: 5 cm)",
+                             bound=Bound(1e-3, 1.0, positive=True,
+                                         why="one viewpoint per voxel: the paper's are 1 and 5 cm"))
+    scan_distance_m: float = setting(0.03, "probe tip to surface along its normal at every viewpoint",
+                                     bound=Bound(hi=0.5, positive=True, why=_REACH))
+    # finer than the depth camera's ~1 mm noise only multiplies the points
+    cloud_voxel_m: float = setting(0.002, "resolution of the object cloud the 4D cloud is built on",
+                                   bound=Bound(1e-4, 1.0, positive=True, why="a larger cell holds the whole scene"))
+    crop_min_z_m: float = setting(-1.0, "camera points below this height (arm base frame) are discarded",
+                                  bound=Bound(-10.0, 10.0, why="the scene is within metres of the arm base"))
+    clearance_m: float = setting(0.005, "least distance of the end effector to what the camera saw",
+                                 bound=Bound(0, 0.1, why="the probe stands 3 cm from the surface: a wider margin "
+                                             "leaves no viewpoint"))
+    occupancy_resolution_m: float = setting(0.005, "cell size of the occupancy of what the camera saw",
+                                            bound=Bound(1e-3, 0.1, positive=True, why="the platform's radius is 65 mm"))
+    occupancy_behind_m: float = setting(0.05, "counted occupied behind every point seen (its hidden side)",
+                                        bound=Bound(0, 0.5, why="no object on the table is deeper"))
+    order: str = setting("travel", "travel: nearest neighbour + 2-opt on the arm's transit time | plan: Algorithm "
+                         "1's order", choices=("travel", "plan"))
+    standoff_m: float = setting(0.05, "the arm retreats this far along the probe axis before a transit",
+                                bound=Bound(hi=0.5, positive=True, why=_REACH))
 
     def __post_init__(self) -> None:
-        modes = [m.value for m in PlanMode]
-        if self.mode not in modes:
-            raise ConfigError(f"mode: expected one of {', '.join(map(repr, modes))}, got {self.mode!r}")
-        if self.order not in ("travel", "plan"):
-            raise ConfigError(f"order: expected 'travel' or 'plan', got {self.order!r}")
-        check_bounds(self, _BOUNDS)
+        check_settings(self)
         cells = self.occupancy_behind_m / self.occupancy_resolution_m
         if cells > MAX_CELLS_BEHIND:
             raise ConfigError(f"occupancy_behind_m: {self.occupancy_behind_m!r} m is {cells:.0f} cells of "
@@ -122,6 +119,7 @@ _DROPS = {DropReason.UNREACHABLE: pb.DROP_STEWART_UNREACHABLE, DropReason.COLLIS
 
 class Planner(Node):
     name = "planner"
+    description = "depth camera cloud -> object cloud, occupancy and the viewpoint plan (Algorithm 1)"
     inputs = (topics.CAMERA_POINTS.key,)
     outputs = (topics.OBJECT_CLOUD.key, topics.OCCUPANCY.key, topics.PLAN.key, ERRORS)
     Params = Params

@@ -46,7 +46,7 @@ from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.clock import NS_PER_S
-from prospect_flow.runtime.config import Bound, check_bounds
+from prospect_flow.runtime.config import Bound, check_settings, setting
 from prospect_flow.runtime.node import Node
 
 KINEMATICS_ERRORS = topics.NODE_ERROR.key_for("kinematics")
@@ -65,49 +65,49 @@ def describe_contact(contact: pb.Contact) -> str:
 
 
 _HOUR_S = 3600.0
-_HOUR_BEATS = 3600  # node heartbeats are 1 s apart
-_BOUNDS = {
-    # the spectrometer's own range is checked when the time is set (drivers, sim)
-    "integration_time_us": Bound(1, 3_600_000_000, why="one hour, the longest integration a driver accepts"),
-    "references": Bound(1, 1000, why="the paper takes the median of 10"),
-    "target_offset_m": Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"),
-    "corrections": Bound(0, 10, why="each is a platform move and a ToF reading; 0: none"),
-    "timeout_s": Bound(hi=_HOUR_S, positive=True, why="one hour"),
-    "max_viewpoints": Bound(0, 100_000, why="a viewpoint takes seconds: 100 000 are days of scanning"),
-    "epsilon_m": Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"),
-    "heartbeat_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
-    "resume_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
-    "plan_timeout": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
-    "min_free_mb": Bound(0, 1024 * 1024, why="1 TiB: MiB, not bytes"),
-    "recorder_silent": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
-    "recorder_stalled": Bound(1, _HOUR_BEATS, why="an hour of heartbeats"),
-}
+_BEATS_BOUND = Bound(1, 3600, why="an hour of heartbeats")  # node heartbeats are 1 s apart
+_BEATS = "heartbeats"
 
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    integration_time_us: int = 10_000
-    references: int = 10  # captures per dark/white reference (paper: median of 10)
-    target_offset_m: float = 0.03  # fiber tip to surface along the normal (paper: 3 cm)
-    corrections: int = 1  # ToF normal-matching iterations per viewpoint
-    timeout_s: float = 30.0  # per step, on the sim/wall clock
-    max_viewpoints: int = 0  # 0: every feasible viewpoint of the plan
-    epsilon_m: float = 0.005  # recorded with the acquisition: cone depth = max ToF + epsilon
+    # the spectrometer's own range is checked when the time is set (drivers, sim)
+    integration_time_us: int = setting(10_000, "spectrometer integration time of every capture",
+                                       bound=Bound(1, 3_600_000_000,
+                                                   why="one hour, the longest integration a driver accepts"))
+    references: int = setting(10, "captures per dark/white reference (paper: median of 10)",
+                              bound=Bound(1, 1000, why="the paper takes the median of 10"))
+    target_offset_m: float = setting(0.03, "fiber tip to surface along the measured normal (paper: 3 cm)",
+                                     bound=Bound(hi=0.5, positive=True, why="the UR3e reaches 0.5 m"))
+    corrections: int = setting(1, "ToF normal-matching iterations per viewpoint (0: none)",
+                               bound=Bound(0, 10, why="each is a platform move and a ToF reading; 0: none"))
+    timeout_s: float = setting(30.0, "a step unanswered this long (sim or wall clock) skips the viewpoint",
+                               bound=Bound(hi=_HOUR_S, positive=True, why="one hour"))
+    max_viewpoints: int = setting(0, "acquire at most this many viewpoints (0: every feasible one of the plan)",
+                                  bound=Bound(0, 100_000, why="a viewpoint takes seconds: 100 000 are days of "
+                                              "scanning"))
+    epsilon_m: float = setting(0.005, "recorded with each acquisition: cone depth = max ToF range + epsilon",
+                               bound=Bound(0, 0.1, why="the subsurface margin: 5 mm covers the scan noise"))
     # live watchdog: a step unanswered while the recorder sent this many heartbeats (1 Hz wall clock)
     # fails, so a dead device node is noticed even though sim time stops with it
-    heartbeat_timeout: int = 5
-    resume_timeout: int = 60  # heartbeats to wait for a device node that stopped answering to come back
-    plan_timeout: int = 120  # heartbeats to wait for the camera frame and the plan
-    on_contact: str = "abort"  # a contact during the scan: "abort" it (lamps off, nothing moves) | "skip" the viewpoint
-    # the recorder's lifeline: pause below this much free space on the recording's disk (MiB)
-    min_free_mb: float = 256.0
-    recorder_silent: int = 3  # heartbeats of another node without one from the recorder: it is gone
-    recorder_stalled: int = 3  # recorder heartbeats receiving but writing nothing: it is stuck
+    heartbeat_timeout: int = setting(5, "live: a step unanswered for this many recorder heartbeats fails",
+                                     unit=_BEATS, bound=_BEATS_BOUND)
+    resume_timeout: int = setting(60, "wait this long for a device node that stopped answering to come back",
+                                  unit=_BEATS, bound=_BEATS_BOUND)
+    plan_timeout: int = setting(120, "wait this long for the camera frame and the plan", unit=_BEATS,
+                                bound=_BEATS_BOUND)
+    on_contact: str = setting("abort", "a contact during the scan: abort it (lamps off, nothing moves) | skip "
+                              "the viewpoint", choices=ON_CONTACT)
+    # the recorder's lifeline
+    min_free_mb: float = setting(256.0, "pause the scan below this much free space on the recording's disk",
+                                 unit="MiB", bound=Bound(0, 1024 * 1024, why="1 TiB: MiB, not bytes"))
+    recorder_silent: int = setting(3, "heartbeats of other nodes without one from the recorder: it is gone",
+                                   unit=_BEATS, bound=_BEATS_BOUND)
+    recorder_stalled: int = setting(3, "recorder heartbeats receiving but writing nothing: it is stuck",
+                                    unit=_BEATS, bound=_BEATS_BOUND)
 
     def __post_init__(self) -> None:
-        if self.on_contact not in ON_CONTACT:
-            raise ConfigError(f"on_contact: expected 'abort' or 'skip', got {self.on_contact!r}")
-        check_bounds(self, _BOUNDS)
+        check_settings(self)
         reference_s = self.references * self.integration_time_us / 1e6
         if reference_s > self.timeout_s:  # the captures of a reference are one step: it would always time out
             raise ConfigError(f"timeout_s: a reference of {self.references} captures of {self.integration_time_us} us "
@@ -264,6 +264,7 @@ class Watchdog:
 
 class Sequencer(Node):
     name = "sequencer"
+    description = "runs a scan: references, then per viewpoint arm, platform, ToF correction, lamps, spectrum"
     inputs = (
         topics.SCAN_COMMAND.key, topics.CLOCK.key, topics.PLAN.key, topics.ARM_STATE.key, topics.SERVO_STATE.key,
         topics.STEWART_MEASURED.key, topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.SPECTRUM_RAW.key,

@@ -64,6 +64,7 @@ class PresentPositionSettle:
 
 class ServoNode(DeviceNode):
     name = "servo"
+    description = "the six platform servos of the document's [servo] backend (Dynamixel XL330, or sim)"
     inputs = (topics.SERVO_COMMAND.key, topics.ESTOP.key)
     outputs = (topics.SERVO_STATE.key, topics.NODE_ERROR.key_for("servo"))
 

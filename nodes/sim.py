@@ -34,7 +34,7 @@ from prospect_flow.nodes.devices import (
     ToFLampHandler,
 )
 from prospect_flow.runtime.clock import ManualClock
-from prospect_flow.runtime.config import Bound
+from prospect_flow.runtime.config import Bound, check_settings, setting
 from prospect_flow.runtime.node import Node
 from prospect_flow.sim.contact import Motion
 
@@ -43,11 +43,12 @@ MIN_REALTIME = 0.01  # 100 wall seconds per sim second: slower, a scan takes day
 
 @dataclass(frozen=True, slots=True)
 class Params:
-    realtime: float = 0.0  # sim seconds per wall second, like a hardware rig at 1.0; 0: as fast as possible
+    realtime: float = setting(0.0, "pace of the sim clock, like a hardware rig at 1.0; 0: as fast as possible, "
+                              f"else at least {MIN_REALTIME}", unit="sim s / wall s",
+                              bound=Bound(0, 1000.0, why="faster than that is no pacing: 0 runs as fast as possible"))
 
     def __post_init__(self) -> None:
-        Bound(0, 1000.0, why="faster than that is no pacing: 0 runs as fast as possible").check(
-            "realtime", self.realtime)
+        check_settings(self)
         if 0 < self.realtime < MIN_REALTIME:
             raise ConfigError(f"realtime: 0 (as fast as possible) or at least {MIN_REALTIME} (sim seconds per wall "
                               f"second), got {self.realtime!r}")
@@ -76,6 +77,7 @@ class Sim(Node):
     what the real servos point it at)."""
 
     name = "sim"
+    description = "every device of the document whose backend is sim, on one simulated world with its clock"
     inputs = (
         topics.SERVO_COMMAND.key, topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.SPECTRUM_REQUEST.key,
         topics.ARM_COMMAND.key, topics.CAMERA_REQUEST.key, topics.ESTOP.key,

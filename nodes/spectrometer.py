@@ -15,6 +15,7 @@ from prospect_flow.nodes.devices import REFERENCE_COVERS, DeviceNode, Handlers, 
 
 class SpectrometerNode(DeviceNode):
     name = "spectrometer"
+    description = "the spectrometer of the document's [spectrometer] backend (Ocean Insight, or sim)"
     inputs = (topics.SPECTRUM_REQUEST.key,)
     outputs = (topics.SPECTRUM_RAW.key, topics.NODE_ERROR.key_for("spectrometer"))
 

@@ -23,6 +23,7 @@ def _sleep_ns(duration_ns: int) -> None:
 
 class ToFLampNode(DeviceNode):
     name = "tof_lamp"
+    description = "the QtPy board of the document's [tof_lamp] backend: three VL53L4CD ToF sensors, the lamps"
     inputs = (topics.LAMP_COMMAND.key, topics.TOF_REQUEST.key, topics.ESTOP.key)
     outputs = (topics.LAMP_STATE.key, topics.TOF_RANGES.key, topics.NODE_ERROR.key_for("tof_lamp"))
 

@@ -11,4 +11,5 @@ for scene in checker slab boulder; do
   cp "$tmp/$scene/scan.mcap" "recordings/scan-$scene.mcap"
 done
 .venv/bin/python -m prospect_flow.apps.topic_table > docs/topics.md  # its sample counts come from scan-boulder
+.venv/bin/python -m prospect_flow.apps.node_table > docs/nodes.md
 ls -l recordings/*.mcap

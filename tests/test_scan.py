@@ -65,7 +65,9 @@ def test_scan_view_holds_the_cloud_viewpoints_and_spectra(live_checker):
     rows = {}
     for chunk in rc.RrdReader(live_checker.view).store().stream():
         rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
-    assert rows["/world/cloud4d"] == 1 and rows["/world/viewpoints"] == 1 and rows["/world/object"] == 1
+    assert rows["/world/viewpoints"] == 1 and rows["/world/object"] == 1
+    # the 4D cloud grows: one row per acquisition (its association and calibrated spectrum), its footprint too
+    assert rows["/world/cloud4d"] == rows["/world/footprint"] == live_checker.acquisitions == live_checker.done
     assert rows["/spectra/calibrated"] == live_checker.done
     assert rows["/world/arm"] == 2 * live_checker.planned  # to the stand-off, then in along the probe axis
     assert rows["/tof/sensor_0"] > 0 and rows["/servo/1"] > 0

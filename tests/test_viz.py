@@ -7,7 +7,7 @@ import rerun.chunk as rc
 from conftest import ROOT, prospect
 
 from prospect_flow import topics
-from prospect_flow.messages import pb, set_repeated
+from prospect_flow.messages import pb, set_repeated, to_ndarray
 from prospect_flow.messages.geometry import point_cloud, to_pose
 from prospect_flow.runtime.recording import McapWriter
 from prospect_flow.spectral.cloud4d import SpectralCloud, to_message
@@ -19,6 +19,16 @@ def _rows(rrd) -> Counter:
     for chunk in rc.RrdReader(rrd).store().stream():
         rows[str(chunk.entity_path)] += chunk.num_rows
     return rows
+
+
+def _column(rrd, entity) -> dict:
+    """The components of an entity's last row (by viewpoint) as Python values."""
+    rows = []
+    for chunk in rc.RrdReader(rrd).store().stream():
+        if str(chunk.entity_path) == entity:
+            batch = chunk.to_record_batch()
+            rows += batch.select([n for n in batch.schema.names if n not in ("log_time", "sim_time")]).to_pylist()
+    return max(rows, key=lambda r: r["viewpoint"])
 
 
 def test_view_of_a_scan_like_recording(tmp_path):
@@ -43,16 +53,28 @@ def test_view_of_a_scan_like_recording(tmp_path):
             servo.header.stamp_ns = stamp
             w.write_message(topics.SERVO_STATE.key, servo, stamp)
             spec = pb.CalibratedSpectrum()
-            spec.header.stamp_ns, spec.header.viewpoint_index = stamp, i
-            set_repeated(spec.reflectance, rng.random(32))
+            spec.header.stamp_ns, spec.header.viewpoint_index, spec.header.acquisition_id = stamp, i, i + 1
+            reflectance = rng.random(32)
+            set_repeated(spec.reflectance, reflectance)
             set_repeated(spec.wavelengths_nm, wl)
-            w.write_message(topics.SPECTRUM_CALIBRATED.key, spec, stamp)
-            cloud.annotate(np.arange(i * 10, i * 10 + 10), rng.random(32).astype(np.float32), acquisition_id=i + 1)
-            w.write_message(topics.SPECTRAL_CLOUD.key, to_message(cloud, stamp_ns=stamp), stamp)
+            indices = np.arange(i * 10, i * 10 + 15)  # overlapping footprints, as the annotator's association
+            assoc = pb.Association()
+            assoc.header.CopyFrom(spec.header)
+            to_ndarray(indices, out=assoc.point_indices)
+            pair = [(topics.ASSOCIATION.key, assoc), (topics.SPECTRUM_CALIBRATED.key, spec)]
+            for key, msg in pair if i % 2 == 0 else pair[::-1]:  # either half of an acquisition may come first
+                w.write_message(key, msg, stamp)
+            cloud.annotate(indices, reflectance.astype(np.float32), acquisition_id=i + 1)
+        w.write_message(topics.SPECTRAL_CLOUD.key, to_message(cloud, stamp_ns=20), 20)  # the scan's end: not a row
     stats = build_view(mcap, rrd)
     rows = _rows(rrd)
     assert rows["/world/object"] == 1 and rows["/world/viewpoints"] == 1
-    assert rows["/spectra/calibrated"] == 4 and rows["/world/cloud4d"] == 4
+    assert rows["/spectra/calibrated"] == 4 and rows["/world/cloud4d"] == 4 and rows["/world/footprint"] == 4
+    last = _column(rrd, "/world/cloud4d")
+    assert len(last["Points3D:positions"]) == int(cloud.observed.sum()) == 45  # grown to the whole scan's cloud
+    assert last["viewpoints"][10] == [0, 1] and last["observations"][10] == 2  # point 10: footprints 0 and 1
+    rgb = pseudo_colour(np.asarray(cloud.reflectance)[cloud.observed], wl, np.asarray(cloud.count)[cloud.observed])
+    assert last["Points3D:colors"] == [(int(r) << 24) | (int(g) << 16) | (int(b) << 8) | 0xFF for r, g, b in rgb]
     assert rows["/tof/sensor_0"] == 4 and "/tof/sensor_2" not in rows  # invalid ranges are not plotted
     assert all(rows[f"/servo/{i}"] == 4 for i in range(1, 7))
     assert {k: v for k, v in rows.items() if not k.startswith("/__")} == stats.logged

@@ -16,9 +16,13 @@ from prospect_flow.runtime.outputs import live_output, live_outputs, output_dire
 
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh (default: peer on loopback, rendezvous port 7447 or $PROSPECT_ZENOH_PORT)")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7448")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer",
+                   help="peer: meet the other processes directly; client: only through the router of --connect; "
+                   "router: route for others (default: %(default)s)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="listen on this endpoint too, e.g. tcp/127.0.0.1:7448 (repeatable)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="connect to this peer or router, e.g. tcp/10.0.0.2:7447 (repeatable)")
     g.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a Zenoh JSON5 config (auth, TLS, ACL)")
 
 
@@ -166,6 +170,33 @@ def cmd_node(args) -> int:
     return 0
 
 
+class _NodeHelp(argparse.Action):
+    """`node --help`: the options and every installed node; `node NAME --help` (NAME parsed already):
+    NAME's parameters. The node table is read only here: loading every node class takes most of a second."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        import shutil
+
+        from prospect_flow.apps.node_table import node_help, node_list
+
+        width = max(60, shutil.get_terminal_size().columns - 2)  # as argparse wraps
+        name = getattr(namespace, "name", None)
+        if name is None:
+            parser.epilog = node_list(width)
+            parser.print_help()
+            parser.exit()
+        try:
+            text = node_help(name, width)
+        except ProspectError as e:
+            parser.exit(2, f"prospect: error: {e}\n")
+        parser.print_usage()
+        print(f"\n{text}")
+        parser.exit()
+
+
 def cmd_demo(args) -> int:
     from prospect_flow.apps.demo import run_demo
     from prospect_flow.runtime.supervisor import Stopped, stop_on_signals
@@ -284,10 +315,47 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_view(args) -> int:
+    """A recording, or the bus (--live), in a Rerun viewer (spawned, or --viewer URL), or an .rrd (--save); where
+    no viewer can open, one line and FILE.rrd beside the recording."""
+    from prospect_flow.viz.rerun_live import NoViewer, open_command, run_live, viewer_sink
     from prospect_flow.viz.rerun_view import build_view
 
-    stats = build_view(args.file, args.save, spawn=args.save is None, force=args.force)
-    where = args.save if args.save is not None else "the Rerun viewer"
+    if args.live:
+        if args.file is not None or args.save is not None:
+            raise ConfigError("view --live shows the running bus: FILE.mcap and --save go without it")
+        try:
+            sink = viewer_sink(args.viewer)
+        except NoViewer as e:
+            raise ConfigError(f"no Rerun viewer can open here ({e}); start one where there is a display and "
+                              "give --viewer rerun+http://HOST:9876/proxy") from None
+        from prospect_flow.runtime.supervisor import stop_on_signals
+
+        stop = stop_on_signals()
+        where = args.viewer or "the Rerun viewer"
+
+        def ready() -> None:
+            print(f"rerun: showing the bus live in {where}; Ctrl-C to stop", file=sys.stderr, flush=True)
+
+        stats = run_live(sink, zenoh=_zenoh_config(args), stop=stop, on_ready=ready)
+    elif args.file is None:
+        raise ConfigError("view: give FILE.mcap, or --live to show the running bus")
+    elif args.save is not None:
+        where = args.save
+        stats = build_view(args.file, args.save, force=args.force)
+    else:
+        try:
+            sink = viewer_sink(args.viewer)
+        except NoViewer as e:
+            where = args.file.with_suffix(".rrd")
+            if where.exists() and not args.force:
+                raise ConfigError(f"no Rerun viewer can open here ({e}) and {where} exists: open it with "
+                                  f"{open_command(where)}, or give --force to rebuild it") from None
+            stats = build_view(args.file, where, force=args.force)
+            print(f"prospect: no Rerun viewer can open here ({e}); wrote {where} — open it with "
+                  f"{open_command(where)}", file=sys.stderr)
+        else:
+            where = args.viewer or "the Rerun viewer"
+            stats = build_view(args.file, viewer=sink)
     print(f"logged {sum(stats.logged.values())} entries on {len(stats.logged)} entities to {where}")
     return 0
 
@@ -413,6 +481,7 @@ def cmd_scan(args) -> int:
         res = run_scan(args.out, document=document, scene=args.scene, mode=args.mode, voxel_m=args.voxel,
                        seed=args.seed, in_process=args.in_process, camera_scale=args.camera_scale,
                        connect=args.connect, prefixes=prefixes, zenoh_config=args.zenoh_config,
+                       live=args.view, viewer_url=args.viewer,
                        log=lambda s: print(s, file=sys.stderr), progress=progress, stop=stop, force=args.force)
     except Stopped as e:  # before the scan ran, or a second signal: the children are stopped, the files closed
         progress.stop()
@@ -460,9 +529,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("record", help="record bus topics to MCAP")
-    r.add_argument("out", type=Path, metavar="OUT.mcap")
-    r.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
-    r.add_argument("--exclude", nargs="+", default=[], metavar="PATTERN")
+    r.add_argument("out", type=Path, metavar="OUT.mcap", help="the recording to write")
+    r.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default: prospect/**)")
+    r.add_argument("--exclude", nargs="+", default=[], metavar="PATTERN",
+                   help="key expressions not to record, e.g. 'prospect/camera/**' (default: none)")
     r.add_argument("--fsync", action="store_true", help="fsync every chunk (survives power loss, slower)")
     _force_arg(r)
     r.add_argument("--document", type=Path, metavar="SCAN.toml", help="store this scan document in the recording")
@@ -470,39 +540,51 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_record)
 
     i = sub.add_parser("info", help="what a recording holds")
-    i.add_argument("file", type=Path)
-    i.add_argument("--json", action="store_true")
+    i.add_argument("file", type=Path, metavar="FILE.mcap", help="the recording")
+    i.add_argument("--json", action="store_true",
+                   help="print it as JSON: per topic count, rate_hz, schema; metadata, attachments, problems")
     i.set_defaults(func=cmd_info)
 
     rc = sub.add_parser("recover", help="salvage a truncated or corrupt recording")
-    rc.add_argument("input", type=Path)
-    rc.add_argument("output", type=Path)
+    rc.add_argument("input", type=Path, metavar="INPUT.mcap", help="the damaged recording (only read)")
+    rc.add_argument("output", type=Path, metavar="OUTPUT.mcap", help="the salvaged recording to write")
     _force_arg(rc)
     rc.set_defaults(func=cmd_recover)
 
     rp = sub.add_parser("replay", help="re-publish a recording, or reprocess it through nodes")
-    rp.add_argument("input", type=Path)
+    rp.add_argument("input", type=Path, metavar="INPUT.mcap", help="the recording")
     speed = rp.add_mutually_exclusive_group()
-    speed.add_argument("--rate", type=float, default=1.0)
-    speed.add_argument("--max-speed", action="store_true")
-    rp.add_argument("--topics", nargs="+", metavar="PATTERN")
-    rp.add_argument("--loop", action="store_true")
-    rp.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
-    rp.add_argument("--nodes", metavar="NAME[,NAME]", help="reprocess: feed these nodes' recorded inputs")
-    rp.add_argument("--out", type=Path, metavar="OUT.mcap")
+    speed.add_argument("--rate", type=float, default=1.0, metavar="X",
+                       help="playback speed: 2 plays twice as fast, 0.5 at half speed (default: %(default)s)")
+    speed.add_argument("--max-speed", action="store_true",
+                       help="as fast as every recorder on the bus keeps up, nothing lost (instead of --rate)")
+    rp.add_argument("--topics", nargs="+", metavar="PATTERN",
+                    help="publish only these key expressions (default: every topic)")
+    rp.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    rp.add_argument("--start", type=float, default=0.0, metavar="S",
+                    help="skip the first S seconds of the recording (default: %(default)s)")
+    rp.add_argument("--nodes", metavar="NAME[,NAME]", help="reprocess instead: feed these nodes their recorded "
+                    "inputs (`prospect node --help` lists them)")
+    rp.add_argument("--out", type=Path, metavar="OUT.mcap", help="with --nodes: the recording of what they derive")
     _force_arg(rp)
-    rp.add_argument("--verify", action="store_true", help="compare derived topics with the recording")
-    rp.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE")
-    rp.add_argument("--seed", type=int, help="override the recorded seeds")
+    rp.add_argument("--verify", action="store_true", help="with --nodes: compare derived topics with the recording")
+    rp.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE",
+                    help="with --nodes: override a node parameter, e.g. annotator.epsilon_m=0.008 (repeatable; "
+                    "`prospect node NODE --help` lists them)")
+    rp.add_argument("--seed", type=int, help="with --nodes: override the recorded seeds")
     _zenoh_args(rp)
     rp.set_defaults(func=cmd_replay)
 
-    n = sub.add_parser("node", help="run one node over Zenoh")
-    n.add_argument("name")
+    n = sub.add_parser("node", help="run one node over Zenoh", add_help=False,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    n.add_argument("-h", "--help", action=_NodeHelp,
+                   help="show this help and the nodes; after NAME: that node's parameters, and exit")
+    n.add_argument("name", metavar="NAME", help="the node to run (listed below)")
     n.add_argument("--config", type=Path, metavar="SCAN.toml",
                    help="the scan document (default: the built-in simulated boulder)")
     n.add_argument("--seed", type=int, help="override the document's [scan].seed")
-    n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one of its parameters")
+    n.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one of the node's parameters (repeatable; `prospect node NAME --help` lists them)")
     _zenoh_args(n)
     n.set_defaults(func=cmd_node)
 
@@ -510,18 +592,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", "--rig", type=Path, metavar="SCAN.toml", dest="config",
                    help="the scan document (a rig file alone is one: the default nodes run on that rig)")
     s.add_argument("--print-config", action="store_true", help="print the resolved scan document and exit")
-    s.add_argument("--scene", choices=("boulder", "checker", "slab"), help="sim.scene (default boulder)")
-    s.add_argument("--mode", choices=("normal", "three-axis", "no-rotation", "arm-assisted"), help="nodes.planner.mode")
-    s.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m (paper: 5 cm sparse)")
-    s.add_argument("--seed", type=int, help="scan.seed")
-    s.add_argument("--out", type=Path, default=Path("out/scan"))
+    s.add_argument("--scene", choices=("boulder", "checker", "slab"),
+                   help="the simulated object (sim.scene; default: the document's, boulder)")
+    s.add_argument("--mode", choices=("normal", "three-axis", "no-rotation", "arm-assisted"),
+                   help="how the probe meets each normal (nodes.planner.mode; default: the document's, arm-assisted; "
+                        "three-axis and no-rotation are the paper's ablations)")
+    s.add_argument("--voxel", type=float, metavar="M",
+                   help="one viewpoint per voxel of M metres (nodes.planner.voxel_m; default 0.05, the paper's sparse "
+                        "scans; 0.01 its dense ones)")
+    s.add_argument("--seed", type=int, help="the seed of every node and the simulated world (scan.seed; default 0)")
+    s.add_argument("--out", type=Path, default=Path("out/scan"),
+                   help="writes scan.mcap, scan.rrd and scan.toml here (default: %(default)s)")
     _force_arg(s)
-    s.add_argument("--in-process", action="store_true", help="one process, in-process bus")
-    s.add_argument("--camera-scale", type=float, help="sim.camera.scale: depth camera resolution factor")
+    s.add_argument("--in-process", action="store_true",
+                   help="every node in this process on a deterministic in-process bus (default: a process each, "
+                        "over Zenoh)")
+    s.add_argument("--camera-scale", type=float, metavar="S",
+                   help="the simulated depth camera's resolution factor (sim.camera.scale; default 1)")
     s.add_argument("--connect", metavar="ENDPOINT", help="run every process as a client of this Zenoh router")
     s.add_argument("--launch-prefix", action="append", default=[], metavar="NODE=COMMAND",
                    help="start NODE with COMMAND before it (another host: ssh, ip netns exec)")
     s.add_argument("--zenoh-config", type=Path, metavar="FILE", help="with --connect: a Zenoh config for every process")
+    s.add_argument("--view", action="store_true", help="stream the scan to a Rerun viewer as it happens (spawned: "
+                   "the rerun beside this Python); scan.rrd is written either way")
+    s.add_argument("--viewer", metavar="URL", help="with --view: a running Rerun viewer instead, e.g. "
+                   "rerun+http://127.0.0.1:9876/proxy")
     s.set_defaults(func=cmd_scan)
 
     em = sub.add_parser("emulate", help="run a rig's emulated hardware (HIL: config/rig.emulated.toml)")
@@ -532,51 +627,63 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", help="plan viewpoints (Algorithm 1) on a point cloud file, no robot needed")
     pl.add_argument("cloud", type=Path, metavar="CLOUD", help="PLY, PCD, XYZ or NPZ (metres, camera frame)")
-    pl.add_argument("--config", type=Path, metavar="SCAN.toml", help="the scan document (geometry, planner, camera)")
+    pl.add_argument("--config", type=Path, metavar="SCAN.toml",
+                    help="the scan document: geometry, planner, camera (default: the built-in one)")
     pl.add_argument("--to-base", metavar="MATRIX", help="camera -> arm base transform: 'identity' or 16 numbers "
                     "row-major (default: the document's camera.to_base)")
-    pl.add_argument("--scale-m", type=float, metavar="S", help="multiply coordinates (a cloud in mm: 0.001)")
+    pl.add_argument("--scale-m", type=float, metavar="S", help="metres per unit of the file, a cloud in mm: 0.001 "
+                    "(default: the document's camera.file.scale_m)")
     pl.add_argument("--mode", choices=("normal", "three-axis", "no-rotation", "arm-assisted"),
-                    help="nodes.planner.mode")
-    pl.add_argument("--voxel", type=float, metavar="M", help="nodes.planner.voxel_m")
-    pl.add_argument("--out", type=Path, default=Path("out/plan"), help="writes plan.mcap and plan.rrd here")
+                    help="the planner's mode (default: the document's nodes.planner.mode; `prospect node planner "
+                    "--help` says what each does)")
+    pl.add_argument("--voxel", type=float, metavar="M",
+                    help="one viewpoint per voxel of M metres (default: the document's nodes.planner.voxel_m)")
+    pl.add_argument("--out", type=Path, default=Path("out/plan"), metavar="DIR",
+                    help="writes plan.mcap and plan.rrd here (default: %(default)s)")
     pl.add_argument("--no-view", action="store_true", help="do not write the Rerun view")
     _force_arg(pl)
     pl.set_defaults(func=cmd_plan)
 
     e = sub.add_parser("experiment", help="the paper's experiments on the simulated rig")
-    e.add_argument("name", choices=("ablation", "alignment", "kinematics"))
-    e.add_argument("--out", type=Path, default=Path("out/experiment"))
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("name", choices=("ablation", "alignment", "kinematics"),
+                   help="ablation: every scene in every planner mode (Table I); alignment: nominal, lifted and "
+                   "tilted probe over a ColorChecker patch (Fig. 7); kinematics: commanded vs true platform poses")
+    e.add_argument("--out", type=Path, default=Path("out/experiment"), metavar="DIR",
+                   help="its tables and plots (default: %(default)s)")
+    e.add_argument("--seed", type=int, default=0, help="the simulated world's seed (default: %(default)s)")
     e.add_argument("--config", type=Path, metavar="SCAN.toml", help="the rig to run on (default: the built-in one)")
     e.add_argument("--quick", action="store_true", help="fewer viewpoints/poses (for tests)")
     e.add_argument("--force", action="store_true", help="write into a non-empty --out, replacing its files")
     e.set_defaults(func=cmd_experiment)
 
     ro = sub.add_parser("router", help="run a Zenoh router (several machines; auth + access control)")
-    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
-    ro.add_argument("--zenoh-config", type=Path, metavar="FILE")
+    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="listen here, e.g. tcp/0.0.0.0:7447 (repeatable; default: the --zenoh-config's endpoints)")
+    ro.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                    help="a Zenoh JSON5 config, e.g. router.json5 of `prospect security-config` (auth, TLS, ACL)")
     ro.set_defaults(func=cmd_router)
 
     sc = sub.add_parser("security-config", help="write router, credentials and per-role Zenoh configs")
-    sc.add_argument("dir", type=Path)
-    sc.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT")
+    sc.add_argument("dir", type=Path, metavar="DIR", help="the directory to write them into (files mode 0600)")
+    sc.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                    help="where the router listens and the roles connect (default: %(default)s)")
     _force_arg(sc)
     sc.set_defaults(func=cmd_security_config)
 
     c = sub.add_parser("check", help="verify a scan log's invariants")
-    c.add_argument("file", type=Path, metavar="FILE.mcap")
+    c.add_argument("file", type=Path, metavar="FILE.mcap", help="a scan's recording (exit 1: a violation)")
     c.set_defaults(func=cmd_check)
 
     ex = sub.add_parser("export", help="write a recording's 4D cloud as PLY, CSV, NPZ, ENVI or Parquet",
                         description="The 4D cloud (points, observation counts, mean reflectance per band, the "
                         "wavelengths) and the acquisition log (probe pose, ToF, cone depth, spectrum, points) in "
                         "another tool's format; see prospect_flow/spectral/export.py for the files of each.")
-    ex.add_argument("file", type=Path, metavar="SCAN.mcap")
+    ex.add_argument("file", type=Path, metavar="SCAN.mcap", help="a scan's recording (with its 4D cloud)")
     ex.add_argument("--format", choices=("ply", "csv", "npz", "envi", "parquet"), required=True,
                     help="ply: Open3D/CloudCompare; csv: a row per point (+ .acquisitions.csv); npz: numpy, the "
                     "whole log; envi: spectral-python/ENVI (image + points + spectral library); parquet: pyarrow")
-    ex.add_argument("--out", type=Path, metavar="FILE", help="default: SCAN with the format's suffix")
+    ex.add_argument("--out", type=Path, metavar="FILE", help="the file to write (default: SCAN with the format's "
+                    "suffix)")
     ex.add_argument("--index", type=int, default=-1, help="which 4D cloud of the recording (default: %(default)s, "
                     "the last: the final cloud)")
     ex.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -587,7 +694,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "WebSocket server: every topic with its protobuf schema. Layout: config/foxglove-layout.json.")
     fx.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s, loopback)")
     fx.add_argument("--port", type=int, default=8765, help="WebSocket port (default: %(default)s)")
-    fx.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default prospect/**)")
+    fx.add_argument("--topics", nargs="+", metavar="PATTERN", help="key expressions (default: prospect/**)")
     _zenoh_args(fx)
     fx.set_defaults(func=cmd_foxglove)
 
@@ -595,12 +702,13 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Every recording x every combination of the --set values, each a `replay "
                         "--nodes` run as a Dask task; a table (CSV) and a plot (PNG) of observed coverage, points "
                         "annotated and SAM between overlapping footprints, byte-identical for the same sweep.")
-    sw.add_argument("recordings", type=Path, nargs="+", metavar="SCAN.mcap")
+    sw.add_argument("recordings", type=Path, nargs="+", metavar="SCAN.mcap", help="the recordings to reprocess")
     sw.add_argument("--set", action="append", default=[], metavar="NODE.KEY=V1,V2,...",
                     help="values to sweep, e.g. annotator.epsilon_m=0.002,0.004,0.008 (repeat for a product)")
     sw.add_argument("--nodes", default="planner,calibrator,annotator",
                     help="nodes to reprocess (default: %(default)s)")
-    sw.add_argument("--out", type=Path, default=Path("out/sweep"), help="results (default: %(default)s)")
+    sw.add_argument("--out", type=Path, default=Path("out/sweep"), metavar="DIR",
+                    help="results (default: %(default)s)")
     sw.add_argument("--scheduler", metavar="tcp://HOST:8786",
                     help="a running Dask scheduler (default: a local cluster on loopback)")
     sw.add_argument("--workers", type=int, default=2, help="local cluster worker processes (default: %(default)s)")
@@ -608,16 +716,26 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--force", action="store_true", help="overwrite an existing sweep in --out")
     sw.set_defaults(func=cmd_sweep)
 
-    v = sub.add_parser("view", help="inspect a recording in Rerun (built from the recording)")
-    v.add_argument("file", type=Path, metavar="FILE.mcap")
-    v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write an .rrd instead of spawning a viewer")
+    v = sub.add_parser("view", help="inspect a recording, or the running bus (--live), in Rerun",
+                       description="The scan's Rerun view (4D cloud, footprints, spectra, ToF, servo, health) in a "
+                       "viewer spawned here (the rerun beside this Python) or at --viewer URL. Where no viewer can "
+                       "open (no display), one line says so and FILE.rrd is written beside the recording.")
+    v.add_argument("file", type=Path, nargs="?", metavar="FILE.mcap", help="the recording (not with --live)")
+    v.add_argument("--save", type=Path, metavar="FILE.rrd", help="write an .rrd instead of showing it in a viewer")
+    v.add_argument("--live", action="store_true", help="show the running bus as it happens (joins the scan's "
+                   "Zenoh network, see the zenoh options); Ctrl-C to stop")
+    v.add_argument("--viewer", metavar="URL", help="a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy "
+                   "(default: spawn one)")
     _force_arg(v)
+    _zenoh_args(v)
     v.set_defaults(func=cmd_view)
 
     d = sub.add_parser("demo", help="record -> replay -> verify with the demo spectrometer and calibrator")
-    d.add_argument("--out", type=Path, default=Path("out/demo"))
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--samples", type=int, default=40)
+    d.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR",
+                   help="demo.mcap and the replays go here (default: %(default)s)")
+    d.add_argument("--seed", type=int, default=0, help="the run's seed (default: %(default)s)")
+    d.add_argument("--samples", type=int, default=40,
+                   help="sample spectra after the dark and white references (default: %(default)s)")
     d.add_argument("--in-process", action="store_true", help="one process, in-process bus")
     d.set_defaults(func=cmd_demo)
     return p

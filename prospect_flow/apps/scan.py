@@ -113,6 +113,8 @@ def run_scan(
     in_process: bool = False,
     view: bool = True,
     timeout_s: float = 900.0,
+    live: bool = False,
+    viewer_url: str | None = None,
     connect: str | None = None,
     prefixes: Mapping[str, Sequence[str]] | None = None,
     zenoh_config: Path | None = None,
@@ -123,6 +125,8 @@ def run_scan(
 ) -> ScanResult:
     """One scan from its document: recorder + nodes, SCAN_START, wait for the end, then the Rerun view.
 
+    `live` (or a `viewer_url`) streams the view to a Rerun viewer as the scan happens, spawned here or at the
+    URL; where none can open, one line says so and points at the .rrd written after the scan.
     `stop` set during the scan (a stop signal) aborts it in order and returns the partial result
     (`stopped_by`); a signal outside the scan, or a second one, raises Stopped."""
     from prospect_flow.runtime.recording.reader import RecordingReader
@@ -167,11 +171,18 @@ def run_scan(
             result.estop_reason = msg.reason or "no reason given"
 
     start = pb.ScanCommand(action=pb.SCAN_START, source="prospect scan")
-    handlers = {topics.SCAN_PROGRESS.key: on_event, topics.ESTOP.key: on_estop}
-    with emulated(doc, log=log):
-        result.crashed, result.segments = _drive(
-            doc, recording, start, ended, handlers, stop=stop, in_process=in_process, log=log, connect=connect,
-            prefixes=prefixes, zenoh_config=zenoh_config, timeout_s=timeout_s)
+    handlers = [(topics.SCAN_PROGRESS.key, on_event), (topics.ESTOP.key, on_estop)]
+    live_view, no_viewer = _live_view(doc, live=live, viewer_url=viewer_url)
+    if live_view is not None:
+        handlers += live_view.handlers()
+    try:
+        with emulated(doc, log=log):
+            result.crashed, result.segments = _drive(
+                doc, recording, start, ended, handlers, stop=stop, in_process=in_process, log=log, connect=connect,
+                prefixes=prefixes, zenoh_config=zenoh_config, timeout_s=timeout_s)
+    finally:
+        if live_view is not None:
+            live_view.close()
     result.stopped_by = stop.name if stop is not None and stop.is_set() else ""
     if not ended.is_set() and not result.stopped_by:
         raise ProspectError("the scan ended without a SCAN_FINISHED or SCAN_ABORTED progress message")
@@ -181,7 +192,26 @@ def run_scan(
         result.undecodable[topic] = max(n, result.undecodable.get(topic, 0))
     if view:
         _views(result, log=log)
+    if no_viewer:
+        from prospect_flow.viz.rerun_live import open_command
+
+        where = (f"wrote {', '.join(map(str, result.views))} — open it with {open_command(result.view)}"
+                 if result.view is not None else "no .rrd was written")
+        log(f"prospect: no Rerun viewer can open here ({no_viewer}); {where}")
     return result
+
+
+def _live_view(doc: ScanDocument, *, live: bool, viewer_url: str | None):
+    """The live Rerun view of the scan (None without `live` or a URL), and why there is none if no viewer can
+    open here ("no display"): checked before the scan starts, said after it."""
+    if not live and viewer_url is None:
+        return None, ""
+    from prospect_flow.viz.rerun_live import LiveView, NoViewer, viewer_sink
+
+    try:
+        return LiveView(viewer_sink(viewer_url), scan_id=doc.scan.id), ""
+    except NoViewer as e:
+        return None, str(e)
 
 
 def _segment_files(out: Path) -> list[Path]:
@@ -226,14 +256,15 @@ def _abort(stop: Stop) -> pb.ScanCommand:
 
 
 def _drive(doc: ScanDocument, recording: Path, start: pb.ScanCommand, ended: threading.Event,
-           handlers: Mapping[str, Callable], *, stop: Stop | None, in_process: bool, log, connect, prefixes,
+           handlers: Sequence[tuple[str, Callable]], *, stop: Stop | None, in_process: bool, log, connect, prefixes,
            zenoh_config, timeout_s: float) -> tuple[list[str], list[Path]]:
     """Start the nodes, send SCAN_START, wait for the end (and the 4D cloud), aborting the scan if `stop`
-    is set; the nodes that crashed and the recording's segments."""
+    is set; the nodes that crashed and the recording's segments. `handlers` are (key, handler) subscriptions
+    made before SCAN_START (scan events, the live view)."""
     graceful = stop.graceful() if stop is not None else contextlib.nullcontext()
     if in_process:
         with graph.in_process(doc, recording) as group:
-            for key, handler in handlers.items():
+            for key, handler in handlers:
                 group.bus.subscribe(key, handler)
             group.bus.publish(topics.SCAN_COMMAND.key, start)
             with graceful:
@@ -255,7 +286,7 @@ def _drive(doc: ScanDocument, recording: Path, start: pb.ScanCommand, ended: thr
 
         for key in (*sorted(cloud_keys), topics.NODE_ERROR.key_for("annotator")):
             group.bus.subscribe(key, on_answer)
-        for key, handler in handlers.items():
+        for key, handler in handlers:
             group.bus.subscribe(key, handler)
         group.bus.publish(topics.SCAN_COMMAND.key, start)
         deadline = time.monotonic() + timeout_s

@@ -13,7 +13,7 @@ import stat
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from prospect_flow.errors import ConfigError
@@ -187,11 +187,74 @@ class Bound:
         if self.hi is not None and value > self.hi:
             raise ConfigError(f"{name}: must be at most {self.hi!r}{why}, got {value!r}")
 
+    def describe(self) -> str:
+        """The bound as an interval: "[0, 0.1]", "(0, 0.5]", "> 0"."""
+        lo = 0 if self.positive and (self.lo is None or self.lo <= 0) else self.lo
+        if lo is None and self.hi is None:
+            return "> 0" if self.positive else ""
+        if self.hi is None:
+            return f"> {_number(lo)}" if lo == 0 and self.positive else f">= {_number(lo)}"
+        if lo is None:
+            return f"<= {_number(self.hi)}"
+        opening = "(" if lo == 0 and self.positive else "["
+        return f"{opening}{_number(lo)}, {_number(self.hi)}]"
+
+
+def _number(value: float) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
 
 def check_bounds(config: object, bounds: Mapping[str, Bound]) -> None:
     """Check each named field of a config dataclass against its Bound (from its __post_init__)."""
     for name, bound in bounds.items():
         bound.check(name, getattr(config, name))
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Setting:
+    """What one config field means: a line of description, its unit (empty: the name's suffix says it,
+    or it has none), the values it may take. Attached to a field by `setting`, checked by
+    `check_settings`, shown by `prospect node NAME --help` and docs/nodes.md."""
+
+    doc: str
+    unit: str = ""
+    bound: Bound | None = None
+    choices: tuple[str, ...] = ()
+
+    def check(self, name: str, value: object) -> None:
+        if self.choices and value not in self.choices:
+            raise ConfigError(f"{name}: expected {one_of(self.choices)}, got {value!r}")
+        if self.bound is not None:
+            self.bound.check(name, value)
+
+
+_SETTING = "prospect_flow.setting"
+T = typing.TypeVar("T")
+
+
+def setting(default: T, doc: str, *, unit: str = "", bound: Bound | None = None,
+            choices: tuple[str, ...] = ()) -> T:
+    """A config dataclass field with its default and its `Setting` (call check_settings in __post_init__)."""
+    return dataclasses.field(default=default, metadata={_SETTING: Setting(doc, unit, bound, choices)})
+
+
+def setting_of(f: dataclasses.Field) -> Setting | None:
+    """The Setting a field was declared with (None: a plain field)."""
+    return f.metadata.get(_SETTING)
+
+
+def check_settings(config: object) -> None:
+    """Check every field declared with `setting` against its choices and bound (from __post_init__)."""
+    for f in dataclasses.fields(config):
+        s = setting_of(f)
+        if s is not None:
+            s.check(f.name, getattr(config, f.name))
+
+
+def one_of(choices: Sequence[str]) -> str:
+    """"'a' or 'b'", "one of 'a', 'b', 'c'"."""
+    quoted = [repr(c) for c in choices]
+    return " or ".join(quoted) if len(quoted) == 2 else "one of " + ", ".join(quoted)
 
 
 def config_to_mapping(config: object, *, exclude: tuple[str, ...] = ()) -> dict:

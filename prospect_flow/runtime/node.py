@@ -45,12 +45,14 @@ class NoParams:
 
 
 class Node:
-    """Subclass, set `name`, `inputs`, `outputs` (catalogued keys) and `Params`, implement on_message.
+    """Subclass, set `name`, `description`, `inputs`, `outputs` (catalogued keys) and `Params`, implement
+    on_message. Declare Params fields with runtime.config.setting: `prospect node NAME --help` shows them.
 
     A node may narrow `inputs`/`outputs` in its `__init__` from its configuration (the sim node serves
     only the devices simulated); the host subscribes to what the instance declares."""
 
     name: ClassVar[str]
+    description: ClassVar[str] = ""  # one line for `prospect node --help` and docs/nodes.md
     inputs: ClassVar[tuple[str, ...]] = ()
     outputs: ClassVar[tuple[str, ...]] = ()
     # inputs handled as soon as they arrive, beside the queue (live: on the transport's thread), for
