@@ -158,3 +158,18 @@ def test_prospect_export_writes_beside_the_recording_and_refuses_to_overwrite(tm
     before = src.read_bytes()
     assert main(["export", str(src), "--format", "ply", "--out", str(link), "--force"]) == 2
     assert "is the same file as the input" in capsys.readouterr().err and src.read_bytes() == before
+
+
+def test_prospect_export_names_the_scan_its_recording_stores(tmp_path):
+    import pyarrow.parquet as pq
+
+    from prospect_flow.apps.cli import main
+    from prospect_flow.rig.stored import stored_scan_id
+    from prospect_flow.runtime.recording.reader import RecordingReader
+
+    with RecordingReader(SCAN) as r:
+        scan_id = stored_scan_id(r.metadata())
+    assert scan_id.startswith("boulder")
+    assert main(["export", str(SCAN), "--format", "parquet", "--out", str(tmp_path / "c.parquet")]) == 0
+    meta = pq.read_schema(tmp_path / "c.parquet").metadata
+    assert meta[b"prospect.description"].decode().endswith(f"(scan {scan_id})")

@@ -266,6 +266,7 @@ def cmd_check(args) -> int:
 
 def cmd_export(args) -> int:
     from prospect_flow import topics
+    from prospect_flow.rig.stored import stored_scan_id
     from prospect_flow.runtime.recording.reader import RecordingReader
     from prospect_flow.spectral.export import ExportFormat, acquisition_log, export_cloud
     from prospect_flow.spectral.storage import load_mcap
@@ -275,7 +276,7 @@ def cmd_export(args) -> int:
     cloud = load_mcap(args.file, index=args.index)
     with RecordingReader(args.file) as reader:
         acquisitions = [rec.envelope.decode() for rec in reader.messages([topics.ACQUISITION.key])]
-        scan_id = reader.metadata().get("prospect.scan", {}).get("id", "")
+        scan_id = stored_scan_id(reader.metadata(), source=str(args.file))
     log = acquisition_log(cloud, acquisitions)
     paths = export_cloud(cloud, out, fmt, log=log, force=args.force, inputs=[args.file],
                          description=f"prospect_flow 4D cloud of {args.file.name}" + (f" (scan {scan_id})" if scan_id

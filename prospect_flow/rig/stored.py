@@ -22,3 +22,13 @@ def read_document_text(path: str | Path) -> str:
     text = read_config_text(path, what="scan document")
     parse_toml(text, source=str(path))
     return text
+
+
+def stored_scan_id(metadata: dict, *, source: str = "the recording") -> str:
+    """The scan id of the document a recording's metadata stores ("" when it stores none); a stored document
+    that is not TOML is a one-line ConfigError naming `source`."""
+    text = metadata.get(METADATA_NAME, {}).get("document", "")
+    if not text:
+        return ""
+    section = parse_toml(text, source=f"{source}'s scan document").get("scan", {})
+    return str(section.get("id", "")) if isinstance(section, dict) else ""

@@ -97,17 +97,13 @@ def new_recording(scan_id: str, start_ns: int):
 def scan_identity(reader: RecordingReader, path: Path) -> tuple[str, int]:
     """(scan id, start in wall-clock ns) of a recording: the id from its stored scan document (else the
     file's stem), the start from the recorder's first log time."""
-    from prospect_flow.rig.stored import METADATA_NAME
-    from prospect_flow.runtime.config import parse_toml
+    from prospect_flow.rig.stored import stored_scan_id
 
     scan_id = ""
-    text = reader.metadata().get(METADATA_NAME, {}).get("document", "")
-    if text:
-        try:
-            section = parse_toml(text, source=f"{path}'s scan document").get("scan", {})
-            scan_id = str(section.get("id", "")) if isinstance(section, dict) else ""
-        except ConfigError as e:  # the view is still made, named after the file
-            print(f"prospect: warning: {e}; the view is named after the file", file=sys.stderr)
+    try:
+        scan_id = stored_scan_id(reader.metadata(), source=str(path))
+    except ConfigError as e:  # the view is still made, named after the file
+        print(f"prospect: warning: {e}; the view is named after the file", file=sys.stderr)
     return scan_id or path.stem, int(reader.statistics().message_start_time)
 
 
