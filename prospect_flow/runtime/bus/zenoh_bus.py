@@ -82,17 +82,26 @@ class ZenohConfig:
         return cfg
 
 
-def to_envelope(sample, schemas: dict[str, str]) -> Envelope:
-    """A Zenoh sample as an Envelope; `schemas` caches encoding -> schema name (per subscription)."""
+def to_envelope(sample, schemas: dict[str, tuple]) -> Envelope:
+    """A Zenoh sample as an Envelope; `schemas` caches topic -> (encoding, schema name) per subscription
+    (comparing two Encodings costs a third of turning one into a string)."""
+    topic = str(sample.key_expr)
     try:
-        stamp, seq, source = ATTACHMENT.unpack(sample.attachment.to_bytes())
+        stamp, seq, source = _unpack_attachment(sample.attachment.to_bytes())
     except (AttributeError, struct.error):
         stamp, seq, source = 0, 0, 0  # a foreign publisher: the handler sees stamp 0
-    encoding = str(sample.encoding)
-    schema = schemas.get(encoding)
-    if schema is None:
-        schema = schemas[encoding] = codec.schema_from_encoding(encoding) or ""
-    return Envelope(str(sample.key_expr), schema, sample.payload.to_bytes(), stamp, seq, source)
+    encoding = sample.encoding
+    known = schemas.get(topic)
+    if known is not None and known[0] == encoding:
+        schema = known[1]
+    else:
+        schema = codec.schema_from_encoding(str(encoding)) or ""
+        schemas[topic] = (encoding, schema)
+    return _new_envelope(Envelope, (topic, schema, sample.payload.to_bytes(), stamp, seq, source))
+
+
+_unpack_attachment = ATTACHMENT.unpack
+_new_envelope = tuple.__new__  # Envelope(...) without its Python-level __new__: the same tuple
 
 
 class ZenohBus:

@@ -32,6 +32,8 @@ from mcap.records import (
 MAGIC = b"\x89MCAP0\r\n"
 _MSG = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log time, publish time
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
+_pack_msg = _MSG.pack
+_OP_MESSAGE = int(Opcode.MESSAGE)
 
 
 class ChunkedWriter:
@@ -49,6 +51,7 @@ class ChunkedWriter:
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
         self._chunk_counts: list[dict[int, int]] = []  # messages per channel in each chunk, for rollback
+        self._reported = 0  # chunks whose counts take_closed() has returned
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)
         self._message_count = 0
@@ -65,9 +68,7 @@ class ChunkedWriter:
 
     def _reset_chunk(self) -> None:
         self._buf = bytearray()
-        self._index: defaultdict[int, list[int]] = defaultdict(list)  # channel -> [log, offset, ...]
-        self._chunk_start = None
-        self._chunk_end = 0
+        self._index: dict[int, list[int]] = {}  # channel -> [log, offset, log, offset, ...] in the open chunk
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
@@ -89,24 +90,32 @@ class ChunkedWriter:
         record.write(rb)
         self._emit(rb.end())
 
+    def take_closed(self) -> list[dict[int, int]]:
+        """Messages per channel in each chunk closed since the last call."""
+        closed = self._chunk_counts[self._reported:]
+        self._reported = len(self._chunk_counts)
+        return closed
+
+    @property
+    def buffered(self) -> int:
+        """Messages in the open chunk."""
+        return sum(len(flat) for flat in self._index.values()) // 2
+
     @property
     def position(self) -> int:
         """File offset of the next byte this writer emits."""
         return self._pos
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> bool:
-        """Append a message to the open chunk; True when that closed (and emitted) the chunk."""
+        """Append a message to the open chunk; True when that closed (and emitted) the chunk. The hot
+        path: one record pack and two appends; counts and time bounds are taken when the chunk closes."""
         buf = self._buf
-        index = self._index[channel_id]
-        index.append(log_time)
-        index.append(len(buf))
-        buf += _MSG.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        index = self._index.get(channel_id)
+        if index is None:
+            index = self._index[channel_id] = []
+        index += (log_time, len(buf))
+        buf += _pack_msg(_OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
-        self._counts[channel_id] += 1
-        if self._chunk_start is None or log_time < self._chunk_start:
-            self._chunk_start = log_time
-        if log_time > self._chunk_end:
-            self._chunk_end = log_time
         if len(buf) >= self._chunk_size:
             self.finish_chunk()
             return True
@@ -118,7 +127,8 @@ class ChunkedWriter:
             return
         raw = self._buf
         packed = self._zstd.compress(raw)
-        start, end = self._chunk_start or 0, self._chunk_end
+        start = min(min(flat[0::2]) for flat in self._index.values())
+        end = max(max(flat[0::2]) for flat in self._index.values())
         compression = b"zstd"
         body_len = 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(packed)
         chunk_offset = self._pos
@@ -141,6 +151,8 @@ class ChunkedWriter:
         ))
         per_channel = {channel_id: len(flat) // 2 for channel_id, flat in self._index.items()}
         self._chunk_counts.append(per_channel)
+        for channel_id, n in per_channel.items():
+            self._counts[channel_id] += n
         self._message_count += sum(per_channel.values())
         self._start = start if self._start is None else min(self._start, start)
         self._end = max(self._end, end)
@@ -159,6 +171,7 @@ class ChunkedWriter:
         keep = [i for i, c in enumerate(self._chunk_indexes) if c.chunk_start_offset < pos]
         self._chunk_indexes = [self._chunk_indexes[i] for i in keep]
         self._chunk_counts = [self._chunk_counts[i] for i in keep]
+        self._reported = min(self._reported, len(self._chunk_counts))
         self._metadata_indexes = [m for m in self._metadata_indexes if m.offset < pos]
         self._counts = defaultdict(int)
         for per_channel in self._chunk_counts:

@@ -21,11 +21,11 @@ from __future__ import annotations
 import sys
 import time
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from google.protobuf.message import DecodeError, Message
+from google.protobuf.message import DecodeError
 
 from prospect_flow.errors import MessageError, RecordingError
 from prospect_flow.messages import codec, pb
@@ -34,6 +34,7 @@ from prospect_flow.runtime.bus.base import Envelope, LiveBus
 from prospect_flow.runtime.recording.writer import McapWriter, free_bytes
 
 _REUSE_MAX_BYTES = 1 << 20
+_EXCLUDED = "\x00excluded"  # a topic RecordConfig.excludes: not recorded, not counted
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,8 +73,8 @@ class Recorder:
         self.quarantined = 0
         self.sources: Counter[int] = Counter()
         self._earlier: Counter[str] = Counter()  # messages written to the segments before this one
-        self._types: dict[str, str | None] = {}  # topic -> its catalogue schema (None: foreign)
-        self._parsers: dict[str, Message] = {}  # schema -> an instance reused to check payloads parse
+        self._types: dict[str, str | None] = {}  # topic -> its catalogue schema (None: foreign; or _EXCLUDED)
+        self._parsers: dict[str, Callable[[bytes], int]] = {}  # schema -> ParseFromString of a reused instance
         self._last_log = 0
         self._finished = False
         self._next_retry = 0.0
@@ -98,39 +99,45 @@ class Recorder:
         """Why the recorder is not writing ('' while it writes)."""
         return self.writer.error
 
-    def _catalogue_schema(self, topic: str) -> str | None:
-        try:
-            schema = topics.lookup(topic).schema
-        except MessageError:
-            schema = None
+    def _route(self, topic: str) -> str | None:
+        """What the recorder does with `topic`'s samples: its catalogue schema, None (a foreign topic:
+        the samples keep the schema they declare) or _EXCLUDED. Cached per topic."""
+        if any(topics.intersects(p, topic) for p in self.config.excludes):
+            schema = _EXCLUDED
+        else:
+            try:
+                schema = topics.lookup(topic).schema
+            except MessageError:
+                schema = None
         self._types[topic] = schema
         return schema
 
     def _on_envelope(self, env: Envelope) -> None:
-        if self._finished:
-            return
-        if self.config.excludes and any(topics.intersects(p, env.topic) for p in self.config.excludes):
+        """The hot path: every sample recorded runs through here (one dict look-up per topic)."""
+        expected = self._types.get(env.topic, "")
+        if expected == "":
+            expected = self._route(env.topic)
+        if expected is _EXCLUDED or self._finished:
             return
         self.received += 1
         self.sources[env.source] += 1
-        if self.writer.closed:
+        writer = self.writer
+        if writer.closed:
             return  # stopped by a write error: nothing is attempted until a new segment opens
         now = time.time_ns()
-        self._last_log = now if now > self._last_log else self._last_log
-        expected = self._types.get(env.topic, "")
-        if expected == "":
-            expected = self._catalogue_schema(env.topic)
+        if now > self._last_log:
+            self._last_log = now
+        else:
+            now = self._last_log
         try:
             if expected is None:
-                self.writer.write(env, self._last_log)
+                writer.write(env, now)
             elif env.schema and env.schema != expected:
                 self._quarantine(env, expected, "wrong-schema")
             elif not self._parses(expected, env.payload):
                 self._quarantine(env, expected, "undecodable")
             else:
-                if not env.schema:
-                    env = env._replace(schema=expected)
-                self.writer.write(env, self._last_log)
+                writer.write(env if env.schema else env._replace(schema=expected), now)
         except RecordingError:
             self._stopped()
             return
@@ -139,13 +146,14 @@ class Recorder:
 
     def _parses(self, schema: str, payload: bytes) -> bool:
         """Whether `payload` parses as `schema` (a reused instance: ~1 µs for a small message)."""
-        parser = self._parsers.get(schema)
-        if parser is None or len(payload) > _REUSE_MAX_BYTES:  # never keep a big payload alive
+        parse = self._parsers.get(schema)
+        if parse is None or len(payload) > _REUSE_MAX_BYTES:  # never keep a big payload alive
             parser = codec.message_class(schema)()
+            parse = parser.ParseFromString
             if len(payload) <= _REUSE_MAX_BYTES:
-                self._parsers[schema] = parser
+                self._parsers[schema] = parse
         try:
-            parser.ParseFromString(payload)
+            parse(payload)
         except (DecodeError, ValueError, RuntimeError):
             return False
         return True

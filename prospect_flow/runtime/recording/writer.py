@@ -109,17 +109,17 @@ class McapWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._quarantine: dict[tuple, int] = {}
+        self._topics: dict[int, str] = {}  # channel -> the topic it counts under
         self._flush_interval_ns = None if flush_interval_s is None else int(flush_interval_s * 1e9)
         self._fsync = fsync
         self._chunk_opened_ns: int | None = None
         self.counts: Counter[str] = Counter()
-        self.buffered: Counter[str] = Counter()
         self.unknown_schemas: set[str] = set()
         self.error = ""
         self.closed = False
         for name, data in (metadata or {}).items():
             self._writer.add_metadata(name, data)
-        self._commit(chunk_closed=False)  # the header and the scan document are in the file at once
+        self._commit()  # the header and the scan document are in the file at once
 
     def __enter__(self) -> McapWriter:
         return self
@@ -131,6 +131,11 @@ class McapWriter:
     def written(self) -> int:
         """Messages in the file (their chunk was written)."""
         return sum(self.counts.values())
+
+    @property
+    def buffered(self) -> int:
+        """Messages in the open chunk, not yet in the file."""
+        return 0 if self.closed else self._writer.buffered
 
     def _channel(self, topic: str, schema: str) -> int:
         channel = self._channels.get(topic)
@@ -150,6 +155,7 @@ class McapWriter:
             self._schemas[schema] = schema_id
         channel = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_id)
         self._channels[topic] = channel
+        self._topics[channel] = topic
         return channel
 
     def _usable(self) -> None:
@@ -158,8 +164,9 @@ class McapWriter:
 
     def write(self, env: Envelope, log_time_ns: int) -> None:
         """Append one envelope; `publish_time` is the sample's own stamp, `log_time` when it was logged."""
-        self._usable()
-        self._add(self._channel(env.topic, env.schema), env.topic, env, log_time_ns)
+        if self.closed:
+            self._usable()
+        self._add(self._channels.get(env.topic) or self._channel(env.topic, env.schema), env, log_time_ns)
 
     def write_quarantined(self, env: Envelope, log_time_ns: int, *, expected: str, reason: str) -> None:
         """Keep a sample that is not its topic's type out of that topic's channel (see the module doc)."""
@@ -173,12 +180,13 @@ class McapWriter:
                                                     message_encoding=QUARANTINE_ENCODING, schema_id=0,
                                                     metadata=metadata)
             self._quarantine[key] = channel
-        self._add(channel, QUARANTINE_PREFIX + env.topic, env, log_time_ns)
+            self._topics[channel] = QUARANTINE_PREFIX + env.topic
+        self._add(channel, env, log_time_ns)
 
-    def _add(self, channel: int, topic: str, env: Envelope, log_time_ns: int) -> None:
-        self.buffered[topic] += 1
+    def _add(self, channel: int, env: Envelope, log_time_ns: int) -> None:
         if self._writer.add_message(channel, log_time_ns, env.payload, env.stamp_ns, env.sequence & 0xFFFFFFFF):
-            self._commit(chunk_closed=True)
+            self._commit()  # full: the next message opens a new chunk (and its flush clock)
+            self._chunk_opened_ns = None
             return
         if self._flush_interval_ns is None:
             return
@@ -202,25 +210,25 @@ class McapWriter:
         """Close the open chunk and write it to the file (then fsync, if asked)."""
         self._usable()
         self._writer.finish_chunk()
-        self._commit(chunk_closed=True)
+        self._commit()
         self._chunk_opened_ns = None
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._usable()
         self._writer.add_metadata(name, data)
-        self._commit(chunk_closed=False)
+        self._commit()
 
-    def _commit(self, *, chunk_closed: bool) -> None:
-        """Write what the chunk writer emitted; with `chunk_closed`, its messages now count as written."""
+    def _commit(self) -> None:
+        """Write what the chunk writer emitted; the messages of the chunks it closed now count as written."""
         try:
             self._write_parts()
         except OSError as e:
             self._fail(e)
             raise RecordingError(self.error) from None
         self._in_file = self._writer.position
-        if chunk_closed:
-            self.counts.update(self.buffered)
-            self.buffered.clear()
+        for per_channel in self._writer.take_closed():
+            for channel, n in per_channel.items():
+                self.counts[self._topics[channel]] += n
 
     def _write_parts(self) -> None:
         parts = self._pending.take()
@@ -236,7 +244,6 @@ class McapWriter:
         with a footer if one fits (the full summary, else one pointing to none)."""
         self.error = f"cannot write {self.path}: {e.strerror or e}"
         self.closed = True
-        self.buffered.clear()
         good = self._in_file
         try:
             for summary in (True, False):
@@ -269,8 +276,8 @@ class McapWriter:
         if self.closed:
             return
         self._writer.finish_chunk()
-        self._commit(chunk_closed=True)  # the last messages are safe even if the summary does not fit
+        self._commit()  # the last messages are safe even if the summary does not fit
         self._writer.finish()
-        self._commit(chunk_closed=False)
+        self._commit()
         self.closed = True
         self._close_file()
