@@ -1,18 +1,20 @@
 """Association and planning speed.
 
 1. Acceptance-cone association on a 1M-point cloud: the paper's method (`delaunay_reference`:
-   convex hull → Delaunay → find_simplex over the whole cloud, vectorised) vs `ConeAssociator`,
-   on the same viewpoints, one run each: per-viewpoint medians, their ratio and the Jaccard.
+   convex hull → Delaunay → find_simplex over the whole cloud, vectorised) vs `ConeAssociator`
+   with each kernel (compiled: numba; numpy: the reference), on the same viewpoints in one run:
+   per-viewpoint medians, their ratios, the Jaccard, and the kernels' agreement (identical indices).
    Two clouds: a raw table-top scene (~1 point/mm², a depth camera at ~0.5 m) and the same
    number of points on the boulder alone (~6 points/mm², the dense worst case).
    Also timed: Algorithm 2 as written (`contains` point by point, on a slice, scaled to N).
-2. 1000 viewpoints through `query_many` (cold: including the grid build; warm).
+2. 1000 viewpoints through `query_many`, each kernel (cold: including the grid build; warm: median).
 3. Planning from a 1M-point raw cloud: preprocessing + Algorithm 1 + coverage.
-4. A 10M-point raw scene: agreement with the paper's method and 1000 viewpoints.
+4. A 10M-point raw scene: agreement with the paper's method and 1000 viewpoints, each kernel.
 
 Run: python benchmarks/bench_spectral.py [--points 1000000] [--ref-views 20] [--views 1000]
-     [--big-points 10000000]
+     [--repeats 5] [--big-points 10000000]
 Targets (issue 4): ≥ 100× faster with Jaccard ≥ 0.99; 1000 viewpoints < 1 s; planning ≤ 2 s.
+Issue 17: ≥ 100× the vectorised paper per query (raw and boulder-only), 10M × 1000 < 0.5 s warm.
 """
 
 from __future__ import annotations
@@ -27,7 +29,13 @@ import numpy as np
 from prospect_flow.kinematics.stewart import StewartGeometry
 from prospect_flow.planning.preprocess import PreprocessConfig, preprocess
 from prospect_flow.planning.viewpoints import PlanConfig, plan_from_raw
-from prospect_flow.spectral.association import ConeAssociator, cone_triangulation, delaunay_reference
+from prospect_flow.spectral.association import (
+    ConeAssociator,
+    ConeKernel,
+    cone_triangulation,
+    delaunay_reference,
+    load_kernel,
+)
 
 SEMI_AXES = np.array([0.15, 0.10, 0.08])  # boulder, m
 BOULDER_CENTER = np.array([0.05, 0.0, 0.0])
@@ -40,6 +48,7 @@ class Config:
     points: int = 1_000_000
     ref_views: int = 20
     views: int = 1000
+    repeats: int = 5
     loop_points: int = 20_000
     big_points: int = 10_000_000
     seed: int = 0
@@ -84,27 +93,56 @@ def jaccard(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else np.intersect1d(a, b).size / union
 
 
+KERNELS = (ConeKernel.COMPILED, ConeKernel.NUMPY)
+
+
 def association(name: str, cloud: np.ndarray, cfg: Config, rng: np.random.Generator) -> None:
     tips, axes = viewpoints(cfg.ref_views, rng)
-    t0 = time.perf_counter()
-    assoc = ConeAssociator(cloud)
-    assoc.query(tips[0], axes[0], DEPTH)  # builds the grid for this cone size
-    build = time.perf_counter() - t0
-    ref_t, fast_t, jac, jac64, sizes = [], [], [], [], []
-    for tip, axis in zip(tips, axes, strict=True):
+    assoc, build = {}, {}
+    for kernel in KERNELS:
         t0 = time.perf_counter()
+        assoc[kernel] = ConeAssociator(cloud, kernel=kernel)
+        assoc[kernel].query(tips[0], axes[0], DEPTH)  # builds the grid for this cone size
+        build[kernel] = time.perf_counter() - t0
+    ref_t, ref_cpu, jac, jac64, sizes = [], [], [], [], []
+    fast_t = {kernel: [] for kernel in KERNELS}
+    fast_cpu = {kernel: [] for kernel in KERNELS}
+    identical = 0
+    for tip, axis in zip(tips, axes, strict=True):
+        c0, t0 = time.thread_time(), time.perf_counter()
         ref = delaunay_reference(cloud, tip, axis, DEPTH, rho=32)
         ref_t.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        fast = assoc.query(tip, axis, DEPTH)
-        fast_t.append(time.perf_counter() - t0)
+        ref_cpu.append(time.thread_time() - c0)
+        got = {}
+        for kernel in KERNELS:  # each right after the paper's method, which leaves the caches cold
+            c0, t0 = time.thread_time(), time.perf_counter()
+            got[kernel] = assoc[kernel].query(tip, axis, DEPTH)
+            fast_t[kernel].append(time.perf_counter() - t0)
+            fast_cpu[kernel].append(time.thread_time() - c0)
+        fast = got[ConeKernel.COMPILED]
+        identical += np.array_equal(fast, got[ConeKernel.NUMPY])
         jac.append(jaccard(ref, fast))
         jac64.append(jaccard(delaunay_reference(cloud, tip, axis, DEPTH, rho=64), fast))
         sizes.append(fast.size)
-    t0 = time.perf_counter()
-    batch = assoc.query_many(tips, axes, DEPTH)
-    per_view_batch = (time.perf_counter() - t0) / cfg.ref_views
-    assert all(np.array_equal(a, assoc.query(t, x, DEPTH)) for a, t, x in zip(batch, tips, axes, strict=True))
+    back_to_back = {}
+    for kernel in KERNELS:  # the same queries one after another: what a stream of acquisitions sees
+        runs = []
+        for tip, axis in zip(tips, axes, strict=True):
+            t0 = time.perf_counter()
+            assoc[kernel].query(tip, axis, DEPTH)
+            runs.append(time.perf_counter() - t0)
+        back_to_back[kernel] = statistics.median(runs)
+    per_view_batch = {}
+    for kernel in KERNELS:
+        runs = []
+        for _ in range(cfg.repeats):
+            t0 = time.perf_counter()
+            batch = assoc[kernel].query_many(tips, axes, DEPTH)
+            runs.append((time.perf_counter() - t0) / cfg.ref_views)
+        per_view_batch[kernel] = statistics.median(runs)
+        assert all(
+            np.array_equal(a, assoc[kernel].query(t, x, DEPTH)) for a, t, x in zip(batch, tips, axes, strict=True)
+        )
     # Algorithm 2 as written: `contains` called point by point (timed on a slice, scaled to N)
     triangulation = cone_triangulation(tips[0], axes[0], DEPTH, rho=32)
     sample = cloud[: min(cfg.loop_points, len(cloud))]
@@ -113,42 +151,63 @@ def association(name: str, cloud: np.ndarray, cfg: Config, rng: np.random.Genera
         triangulation.find_simplex(point)
     loop = (time.perf_counter() - t0) * len(cloud) / len(sample)
 
-    ref_med, fast_med = statistics.median(ref_t), statistics.median(fast_t)
+    ref_med, ref_cpu_med = statistics.median(ref_t), statistics.median(ref_cpu)
     print(
         f"\n[{name}] {len(cloud):,} points, {cfg.ref_views} viewpoints, "
         f"median {statistics.median(sizes):.0f} hits"
     )
-    print(f"  paper method, vectorised find_simplex   median {ref_med * 1e3:9.2f} ms/viewpoint")
+    print(f"  paper method, vectorised find_simplex   median {ref_med * 1e3:9.2f} ms/viewpoint "
+          f"(CPU {ref_cpu_med * 1e3:.2f} ms)")
     print(f"  paper method, per-point loop (scaled)          {loop * 1e3:9.0f} ms/viewpoint")
-    print(f"  fast, one query() per viewpoint          median {fast_med * 1e3:9.3f} ms/viewpoint")
-    print(f"  fast, query_many() over the same views   mean   {per_view_batch * 1e3:9.3f} ms/viewpoint")
-    for label, value in (
-        ("vectorised paper / query()", ref_med / fast_med),
-        ("vectorised paper / query_many()", ref_med / per_view_batch),
-        ("per-point paper / query()", loop / fast_med),
-    ):
-        print(f"  ratio {label:32s} {value:8.0f}x  (target >= 100x: {'met' if value >= 100 else 'MISSED'})")
+    ratios = []
+    for kernel in KERNELS:
+        fast_med, cpu_med = statistics.median(fast_t[kernel]), statistics.median(fast_cpu[kernel])
+        print(f"  {kernel.value:8s} one query() per viewpoint      median {fast_med * 1e3:9.3f} ms/viewpoint "
+              f"(CPU {cpu_med * 1e3:.3f} ms; each right after the paper's method)")
+        print(f"  {kernel.value:8s} query() back to back           median "
+              f"{back_to_back[kernel] * 1e3:9.3f} ms/viewpoint")
+        print(f"  {kernel.value:8s} query_many() over the same views  median {per_view_batch[kernel] * 1e3:9.3f} "
+              f"ms/viewpoint ({cfg.repeats} runs)")
+        ratios += [
+            (f"vectorised paper / {kernel.value} query()", ref_med / fast_med),
+            (f"vectorised paper / {kernel.value} query(), CPU time", ref_cpu_med / cpu_med),
+            (f"vectorised paper / {kernel.value} query() back to back", ref_med / back_to_back[kernel]),
+            (f"vectorised paper / {kernel.value} query_many()", ref_med / per_view_batch[kernel]),
+        ]
+    ratios.append(("per-point paper / compiled query()", loop / statistics.median(fast_t[ConeKernel.COMPILED])))
+    for label, value in ratios:
+        print(f"  ratio {label:42s} {value:8.0f}x  (target >= 100x: {'met' if value >= 100 else 'MISSED'})")
+    print(f"  compiled == numpy (identical indices): {identical} of {cfg.ref_views} viewpoints")
     # the paper's ρ-gon is inscribed in the circle: expected Jaccard (ρ/2π)·sin(2π/ρ) = 0.9936 at ρ = 32
     print(f"  Jaccard rho=32  min {min(jac):.4f}  median {statistics.median(jac):.4f}  (target >= 0.99)")
     print(f"  Jaccard rho=64  min {min(jac64):.4f}  median {statistics.median(jac64):.4f}")
-    print(f"  associator build + first grid: {build * 1e3:.0f} ms")
-    many(cloud, cfg, rng)
+    print("  associator build + first grid: " + ", ".join(f"{k.value} {build[k] * 1e3:.0f} ms" for k in KERNELS))
+    many(cloud, cfg, rng, target_s=1.0)
 
 
-def many(cloud: np.ndarray, cfg: Config, rng: np.random.Generator) -> None:
+def many(cloud: np.ndarray, cfg: Config, rng: np.random.Generator, *, target_s: float) -> None:
     tips, axes = viewpoints(cfg.views, rng)
-    t0 = time.perf_counter()
-    assoc = ConeAssociator(cloud)
-    hits = assoc.query_many(tips, axes, DEPTH)
-    t_cold = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    assoc.query_many(tips, axes, DEPTH)
-    t_warm = time.perf_counter() - t0
-    total = sum(h.size for h in hits)
-    print(
-        f"  {cfg.views} viewpoints: cold {t_cold:.3f} s (with grid build), warm {t_warm:.3f} s "
-        f"({total / cfg.views:.0f} hits each; target < 1 s: {'met' if t_warm < 1 else 'MISSED'})"
-    )
+    hits = {}
+    for kernel in KERNELS:
+        t0 = time.perf_counter()
+        assoc = ConeAssociator(cloud, kernel=kernel)
+        hits[kernel] = assoc.query_many(tips, axes, DEPTH)
+        t_cold = time.perf_counter() - t0
+        warm = []
+        for _ in range(cfg.repeats):
+            t0 = time.perf_counter()
+            assoc.query_many(tips, axes, DEPTH)
+            warm.append(time.perf_counter() - t0)
+        t_warm = statistics.median(warm)
+        total = sum(h.size for h in hits[kernel])
+        print(
+            f"  {kernel.value:8s} {cfg.views} viewpoints: cold {t_cold:.3f} s (with grid build), warm median "
+            f"{t_warm:.3f} s of {cfg.repeats} (min {min(warm):.3f}; {total / cfg.views:.0f} hits each; "
+            f"target < {target_s:g} s: {'met' if t_warm < target_s else 'MISSED'})"
+        )
+        del assoc
+    same = all(np.array_equal(a, b) for a, b in zip(*hits.values(), strict=True))
+    print(f"  compiled == numpy over the {cfg.views} viewpoints: {same}")
 
 
 def big(cfg: Config, rng: np.random.Generator) -> None:
@@ -159,7 +218,7 @@ def big(cfg: Config, rng: np.random.Generator) -> None:
         jaccard(delaunay_reference(cloud, t, x, DEPTH), f) for t, x, f in zip(tips, axes, fast, strict=True)
     ]
     print(f"\n[raw scene, {len(cloud):,} points] Jaccard vs paper (3 viewpoints): min {min(jac):.4f}")
-    many(cloud, cfg, rng)
+    many(cloud, cfg, rng, target_s=0.5)
 
 
 def planning(cfg: Config, rng: np.random.Generator) -> None:
@@ -186,6 +245,7 @@ def planning(cfg: Config, rng: np.random.Generator) -> None:
 
 
 def main(cfg: Config) -> None:
+    load_kernel()  # compile or load numba's cache before anything is timed
     rng = np.random.default_rng(cfg.seed)
     association("raw scene, ~1 pt/mm²", raw_scene(cfg.points, rng), cfg, rng)
     association("boulder only, ~6 pts/mm²", boulder(cfg.points, rng)[0], cfg, rng)
@@ -200,6 +260,7 @@ def parse_args() -> Config:
     parser.add_argument("--points", type=int, default=defaults.points)
     parser.add_argument("--ref-views", type=int, default=defaults.ref_views)
     parser.add_argument("--views", type=int, default=defaults.views)
+    parser.add_argument("--repeats", type=int, default=defaults.repeats, help="runs of each query_many timing")
     parser.add_argument("--loop-points", type=int, default=defaults.loop_points)
     parser.add_argument("--big-points", type=int, default=defaults.big_points, help="0 skips the big cloud")
     parser.add_argument("--seed", type=int, default=defaults.seed)

@@ -109,8 +109,8 @@ def test_small_candidate_budget_splits_batches_without_changing_results(wavy_sur
     tips = np.array([[0.0, 0.0, 0.02], [0.01, 0.0, 0.02], [-0.02, 0.01, 0.02]])
     axes = np.tile([0.0, 0.0, -1.0], (3, 1))
     expected = ConeAssociator(wavy_surface).query_many(tips, axes, 0.025)
-    monkeypatch.setattr(association, "_CANDIDATE_BUDGET", 1000)
-    split = ConeAssociator(wavy_surface).query_many(tips, axes, 0.025)
+    monkeypatch.setattr(association, "_CANDIDATE_BUDGET", 1000)  # the numpy kernel's batches
+    split = ConeAssociator(wavy_surface, kernel=association.ConeKernel.NUMPY).query_many(tips, axes, 0.025)
     for a, b in zip(expected, split, strict=True):
         np.testing.assert_array_equal(a, b)
         assert a.size > 1000

@@ -185,9 +185,11 @@ class Scene:
     def associator(self):
         """ConeAssociator over the surface samples (built on first use)."""
         if self._associator is None:
-            from prospect_flow.spectral.association import ConeAssociator
+            from prospect_flow.spectral.association import ConeAssociator, ConeKernel
 
-            self._associator = ConeAssociator(self.points)
+            # the numpy kernel: loading numba here (~0.7 s) stalls the device emulators that share the
+            # process past their reply timeouts (tests/test_emulated_scan.py)
+            self._associator = ConeAssociator(self.points, kernel=ConeKernel.NUMPY)
         return self._associator
 
 

@@ -3,35 +3,108 @@
 The cone has its apex at the fiber tip, a unit axis pointing at the surface, half-angle
 asin(NA) and length d + ε (d = max of the ToF ranges, ε the subsurface margin).
 `delaunay_reference` is the paper's method (sampled cone → convex hull → Delaunay → contains);
-`ConeAssociator` gives the exact cone through a voxel-grid prefilter, batched over viewpoints.
+`ConeAssociator` gives the exact cone through a voxel-grid prefilter, batched over viewpoints, with
+one of two kernels: COMPILED (numba, `_cone_kernel`) or NUMPY (vectorised, the reference).
 """
 
 from __future__ import annotations
 
+import enum
 import math
+import os
+import threading
+import warnings
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+
+from prospect_flow.errors import ProspectError
 
 __all__ = [
     "DEFAULT_EPSILON_M",
     "DEFAULT_NA",
     "ConeAssociator",
+    "ConeKernel",
     "cone_depth",
     "cone_triangulation",
     "delaunay_reference",
     "footprint_area",
     "half_angle",
+    "load_kernel",
+    "warm_kernel",
 ]
 
 DEFAULT_NA = 0.5  # fiber NA 0.50 (Thorlabs, 400 µm core)
 DEFAULT_EPSILON_M = 0.005  # subsurface margin ε: the paper gives no value; 5 mm covers scan noise
 _MAX_CELLS_PER_AXIS = 1 << 20  # keeps the linear cell key inside int64
-_CELLS_PER_RADIUS = 2.0  # grid cell = footprint radius / 2..4 (finer cells cost more than they save)
 _CANDIDATE_BUDGET = 1 << 21  # candidate points tested per vectorised step (~200 MB of temporaries)
+_MAX_ROWS_PER_POINT = 8  # the grid's row index (8 bytes a row) stays within 64 bytes a point
 _MIN_CELL_M = 2.0**-40  # floor of the cell size (sub-picometre cones still get a grid)
 _GRID_CACHE = 3
+_VIEWS_PER_TASK = 32  # query_many on the compiled kernel: viewpoints per thread
+_MAX_COMPILED_POINTS = 2**31 - 1  # the compiled kernel's per-view buffers hold int32 indices
+
+
+class ConeKernel(enum.Enum):
+    """How `ConeAssociator` tests the candidate points; both give the same indices."""
+
+    COMPILED = "compiled"  # numba (prospect_flow.spectral._cone_kernel)
+    NUMPY = "numpy"  # vectorised numpy: the reference
+
+
+# grid cell = footprint radius / c..2c (finer cells cost more than they save)
+_CELLS_PER_RADIUS = {ConeKernel.NUMPY: 2.0, ConeKernel.COMPILED: 4.0}
+_kernel_module = None  # prospect_flow.spectral._cone_kernel once loaded; False if numba failed to import
+_load_lock = threading.Lock()
+_loader: threading.Thread | None = None
+
+
+def load_kernel() -> ConeKernel:
+    """Compile the numba kernel (after an install, ~10 s) or load it from numba's cache (~0.7 s);
+    blocks until done.
+
+    Returns COMPILED, or NUMPY (with one warning) when numba cannot be imported.
+    """
+    global _kernel_module
+    with _load_lock:
+        if _kernel_module is None:
+            try:
+                from prospect_flow.spectral import _cone_kernel
+            except ImportError as e:
+                _kernel_module = False
+                warnings.warn(
+                    f"numba is unavailable ({e}): cone association falls back to the numpy kernel, "
+                    "3-5x slower (pip install 'numba>=0.61')",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            else:
+                _kernel_module = _cone_kernel
+    return ConeKernel.COMPILED if _kernel_module else ConeKernel.NUMPY
+
+
+def warm_kernel() -> None:
+    """Start `load_kernel` on a background thread, once per process, and return at once.
+
+    Until it is done, a ConeAssociator made without a kernel answers with the numpy one (the same
+    indices), so no query waits for numba and no caller's thread stalls on the import.
+    """
+    global _loader
+    with _load_lock:
+        if _kernel_module is None and _loader is None:
+            _loader = threading.Thread(target=load_kernel, name="cone-kernel", daemon=True)
+            _loader.start()
+
+
+def _forget_loader() -> None:
+    global _loader, _load_lock
+    _loader, _load_lock = None, threading.Lock()  # a fork keeps no thread: let the child start its own
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_loader)
 
 
 def half_angle(na: float = DEFAULT_NA) -> float:
@@ -88,7 +161,8 @@ def cone_triangulation(
     """
     from scipy.spatial import ConvexHull, Delaunay
 
-    tip_v, axis_v, depth_f = _as_probe(tip, axis, depth)
+    probe = _as_probe(tip, axis, depth)[0]
+    tip_v, axis_v, depth_f = probe[:3], probe[3:6], float(probe[6])
     if rho < 3:
         raise ValueError(f"rho must be ≥ 3 to span a cone, got {rho}")
     r = depth_f * math.tan(half_angle(na))
@@ -104,7 +178,8 @@ def cone_triangulation(
 class _Grid:
     """Points bucketed into cubic cells of side `cell`, sorted by linear cell key."""
 
-    __slots__ = ("cell", "dims", "keys", "starts", "ends", "order", "x", "y", "z")
+    __slots__ = ("cell", "dims", "cells", "keys", "starts", "ends", "rows", "order", "xyz", "x", "y", "z")
+    # all int64 or float64 and C-contiguous: the compiled kernel's argument types
 
     def __init__(self, points: np.ndarray, origin: np.ndarray, span: np.ndarray, cell: float) -> None:
         cell = max(cell, float(span.max()) / (_MAX_CELLS_PER_AXIS - 1))
@@ -115,10 +190,19 @@ class _Grid:
         key = self._linear(ijk)
         self.order = np.argsort(key, kind="stable")
         sorted_keys = key[self.order]
-        self.keys, self.starts = np.unique(sorted_keys, return_index=True)
-        self.ends = np.append(self.starts[1:], sorted_keys.size)
-        # one contiguous array per coordinate: gathers from them are 3× faster than from rows
-        self.x, self.y, self.z = (np.ascontiguousarray(points[self.order, k]) for k in range(3))
+        starts = np.flatnonzero(np.diff(sorted_keys, prepend=-1))  # first point of each filled cell
+        self.cells = np.stack([sorted_keys[starts], starts, np.append(starts[1:], sorted_keys.size)])
+        self.keys, self.starts, self.ends = self.cells  # (3, cells): key, first point, end point
+        # keys[rows[r]:rows[r + 1]] are the cells of grid row r = i·dims[1] + j (if not too many rows)
+        n_rows = int(self.dims[0] * self.dims[1])
+        if n_rows <= _MAX_ROWS_PER_POINT * points.shape[0] + (1 << 16):
+            self.rows = np.zeros(n_rows + 1, dtype=np.int64)
+            np.cumsum(np.bincount(self.keys // self.dims[2], minlength=n_rows), out=self.rows[1:])
+        else:
+            self.rows = np.empty(0, dtype=np.int64)
+        # one contiguous row per coordinate: gathers from them are 3× faster than from (N, 3) rows
+        self.xyz = np.stack([points[self.order, k] for k in range(3)])
+        self.x, self.y, self.z = self.xyz
 
     def _linear(self, ijk: np.ndarray) -> np.ndarray:
         return (ijk[..., 0] * self.dims[1] + ijk[..., 1]) * self.dims[2] + ijk[..., 2]
@@ -139,12 +223,15 @@ class ConeAssociator:
 
     `query(tip, axis, depth)` returns the sorted int64 indices of points p with
     0 ≤ (p − tip)·axis ≤ depth and angle(p − tip, axis) ≤ asin(NA); `query_many` does the same
-    for many viewpoints at once. Units: metres; `axis` is normalised here.
+    for many viewpoints at once. Units: metres; `axis` is normalised here. `kernel`: None uses
+    COMPILED once numba has loaded (`warm_kernel` starts that in the background) and NUMPY until
+    then or without numba; an explicit COMPILED waits for the load. Both give the same indices.
     """
 
-    __slots__ = ("_points", "_na", "_cos2", "_tan", "_sin", "_origin", "_span", "_grids")
+    __slots__ = ("_points", "_na", "_cos2", "_tan", "_sin", "_origin", "_span", "_consts", "_grids", "_kernel",
+                 "_per_radius")
 
-    def __init__(self, points: np.ndarray, *, na: float = DEFAULT_NA) -> None:
+    def __init__(self, points: np.ndarray, *, na: float = DEFAULT_NA, kernel: ConeKernel | None = None) -> None:
         self._points = _as_points(points).copy()  # grids are built lazily from it: keep it fixed
         self._points.flags.writeable = False
         theta = half_angle(na)
@@ -158,7 +245,20 @@ class ConeAssociator:
         else:
             self._origin = np.zeros(3)
             self._span = np.zeros(3)
+        # the compiled kernel's constants: the cloud's box, then tan θ, sin θ, cos² θ
+        self._consts = np.concatenate([self._origin, self._origin + self._span, [self._tan, self._sin, self._cos2]])
         self._grids: dict[int, _Grid] = {}
+        too_many = self._points.shape[0] > _MAX_COMPILED_POINTS
+        if kernel is None and too_many:
+            kernel = ConeKernel.NUMPY
+        elif kernel is None:
+            warm_kernel()
+        elif kernel is ConeKernel.COMPILED and (too_many or load_kernel() is not ConeKernel.COMPILED):
+            why = f"takes at most {_MAX_COMPILED_POINTS} points" if too_many else "needs numba (pip install numba)"
+            raise ProspectError(f"the compiled cone kernel {why}; or pass kernel=ConeKernel.NUMPY")
+        self._kernel = None if kernel is None else ConeKernel(kernel)  # None: whichever is loaded
+        # one cell size while the kernel may change: the grid built first serves both
+        self._per_radius = _CELLS_PER_RADIUS[self._kernel or ConeKernel.COMPILED]
 
     @property
     def points(self) -> np.ndarray:
@@ -169,14 +269,26 @@ class ConeAssociator:
     def na(self) -> float:
         return self._na
 
+    @property
+    def kernel(self) -> ConeKernel:
+        """The kernel the next query runs on."""
+        if self._kernel is not None:
+            return self._kernel
+        return ConeKernel.COMPILED if _kernel_module else ConeKernel.NUMPY
+
     def footprint_area(self, d_m: float | np.ndarray) -> float | np.ndarray:
         """Footprint area in m² at distance d (π (d tan(asin NA))²)."""
         return footprint_area(d_m, na=self._na)
 
     def query(self, tip: np.ndarray, axis: np.ndarray, depth: float) -> np.ndarray:
         """Sorted int64 indices of the points inside one cone."""
-        tip_v, axis_v, depth_f = _as_probe(tip, axis, depth)
-        return self._run(tip_v[None], axis_v[None], np.array([depth_f]))[0]
+        probe = _as_probe(tip, axis, depth)
+        if self.kernel is ConeKernel.COMPILED and self._points.shape[0]:  # the short way for one cone
+            level = math.floor(math.log2(max(probe[0, 6] * self._tan / self._per_radius, _MIN_CELL_M)))
+            hits, bounds = self._compiled(self._grid(level), probe, _ONE_VIEW)
+            n = int(bounds[1])
+            return hits[:n] if hits.size <= n + n // 4 + 256 else hits[:n].copy()  # copy only a roomy buffer
+        return self._run(probe[:, :3], probe[:, 3:6], probe[:, 6])[0]
 
     def query_many(self, tips: np.ndarray, axes: np.ndarray, depths: np.ndarray | float) -> list[np.ndarray]:
         """One sorted int64 index array per viewpoint; tips, axes (V, 3), depths (V,) or scalar."""
@@ -203,10 +315,16 @@ class ConeAssociator:
         if self._points.shape[0] == 0 or tips.shape[0] == 0:
             return result
         radius = depths * self._tan
-        levels = np.floor(np.log2(np.maximum(radius / _CELLS_PER_RADIUS, _MIN_CELL_M))).astype(np.int64)
+        levels = np.floor(np.log2(np.maximum(radius / self._per_radius, _MIN_CELL_M))).astype(np.int64)
+        compiled = self.kernel is ConeKernel.COMPILED
         for level in np.unique(levels):
             views = np.flatnonzero(levels == level)
             grid = self._grid(int(level))
+            if compiled:
+                for part, (hits, bounds) in self._compiled_many(grid, views, tips, axes, depths):
+                    for k, view in enumerate(part):
+                        result[view] = hits[bounds[k] : bounds[k + 1]]
+                continue
             for batch in self._batches(grid, views, tips, axes, depths):
                 hits = self._test(grid, batch, tips, axes, depths)
                 for view, indices in zip(batch.views, hits, strict=True):
@@ -221,6 +339,32 @@ class ConeAssociator:
             grid = _Grid(self._points, self._origin, self._span, 2.0**level)
             self._grids[level] = grid
         return grid
+
+    def _compiled(self, grid: _Grid, probes: np.ndarray, views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The compiled kernel on probes[views] (rows: tip, unit axis, depth): (hits, bounds), with
+        hits[bounds[k]:bounds[k + 1]] for views[k]."""
+        return _kernel_module.cone_hits(
+            grid.xyz, grid.order, grid.cells, grid.rows, grid.dims, grid.cell, self._consts, probes, views
+        )
+
+    def _compiled_many(
+        self, grid: _Grid, views: np.ndarray, tips: np.ndarray, axes: np.ndarray, depths: np.ndarray
+    ):
+        """(part, (hits, bounds)) for parts of `views`, run on a thread each (the kernel releases the GIL);
+        a part's results are views of one array."""
+        workers = min(_cpu_count(), -(-views.size // _VIEWS_PER_TASK))
+        parts = np.array_split(views, max(1, min(views.size, 4 * workers))) if workers > 1 else [views]
+        probes = np.column_stack([tips, axes, depths])
+
+        def run(part: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+            hits, bounds = self._compiled(grid, probes, part)
+            n = int(bounds[-1])
+            return part, (hits[:n].copy() if hits.size > n + n // 4 else hits[:n], bounds)
+
+        if workers <= 1:
+            return [run(views)]
+        with ThreadPoolExecutor(max_workers=workers) as pool:  # per call: nothing left behind by a fork
+            return list(pool.map(run, parts))
 
     def _cells(
         self, grid: _Grid, views: np.ndarray, tips: np.ndarray, axes: np.ndarray, depths: np.ndarray
@@ -320,6 +464,16 @@ def _expand(
     return idx, bounds
 
 
+_ONE_VIEW = np.zeros(1, dtype=np.int64)
+
+
+def _cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _as_points(points: np.ndarray) -> np.ndarray:
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -329,16 +483,18 @@ def _as_points(points: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _as_probe(tip: np.ndarray, axis: np.ndarray, depth: float) -> tuple[np.ndarray, np.ndarray, float]:
-    tip_v = np.asarray(tip, dtype=np.float64).reshape(3)
+def _as_probe(tip: np.ndarray, axis: np.ndarray, depth: float) -> np.ndarray:
+    """The probe as one (1, 7) row: tip, unit axis, depth; refuses what is not a cone."""
     axis_v = np.asarray(axis, dtype=np.float64).reshape(3)
-    norm = float(np.linalg.norm(axis_v))
-    if not (np.all(np.isfinite(tip_v)) and math.isfinite(norm) and norm > 0):
-        raise ValueError(f"need a finite tip and a non-zero axis, got tip={tip_v}, axis={axis_v}")
+    norm = math.sqrt(axis_v.dot(axis_v))  # np.linalg.norm's arithmetic, at a fraction of its cost
+    tx, ty, tz = np.asarray(tip, dtype=np.float64).reshape(3).tolist()
+    ax, ay, az = axis_v.tolist()
+    if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz) and math.isfinite(norm) and norm > 0):
+        raise ValueError(f"need a finite tip and a non-zero axis, got tip={tip}, axis={axis}")
     depth_f = float(depth)
     if not (math.isfinite(depth_f) and depth_f > 0):
         raise ValueError(f"cone depth must be > 0 m, got {depth}")
-    return tip_v, axis_v / norm, depth_f
+    return np.array([[tx, ty, tz, ax / norm, ay / norm, az / norm, depth_f]])
 
 
 def _frame(axis: np.ndarray) -> np.ndarray:
