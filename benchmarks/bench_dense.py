@@ -61,12 +61,13 @@ def _name(proc: psutil.Process) -> str:
     return Path(cmd[0]).name if cmd else "?"
 
 
-def run_measured(cmd: list[str], *, timeout_s: float = 3600) -> tuple[str, float, dict[str, float]]:
+def run_measured(cmd: list[str], *, timeout_s: float = 3600, ok: tuple[int, ...] = (0,)) -> tuple[str, float,
+                                                                                               dict[str, float]]:
     """Run `cmd`; its stdout, wall seconds and the peak memory (MiB, VmHWM) of it and every process
     it started, sampled every 0.2 s (a process's VmHWM is its peak so far: the last sample is close)."""
     peaks: dict[str, float] = collections.defaultdict(float)
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=HERE.parent)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=HERE.parent)
     root = psutil.Process(proc.pid)
     done = threading.Event()
 
@@ -89,7 +90,7 @@ def run_measured(cmd: list[str], *, timeout_s: float = 3600) -> tuple[str, float
         done.set()
         sampler.join()
     wall = time.perf_counter() - t0
-    if proc.returncode:
+    if proc.returncode not in ok:
         raise SystemExit(f"{' '.join(cmd)} exited with {proc.returncode}:\n{out}")
     return out, wall, dict(peaks)
 
@@ -151,8 +152,10 @@ def dense_scan(voxel: float, repeats: int) -> None:
                 cmd = [*PROSPECT, "scan", "--voxel", str(voxel), "--out", str(out_dir)]
                 if how == "in-process":
                     cmd.append("--in-process")
-                out, wall, peak = run_measured(cmd)
+                out, wall, peak = run_measured(cmd, ok=(0, 3))  # 3: aborted (a contact): measured up to there
                 sim, scan_wall, planned, done = _scan_figures(out)
+                if aborted := re.search(r"^scan aborted \((\w+)\): (.*)$", out, re.M):
+                    print(f"  {how:10s} run {i}: ABORTED by {aborted.group(1)}: {aborted.group(2)}")
                 results[how].append((sim, scan_wall, wall))
                 peaks[how] = {k: max(v, peaks.get(how, {}).get(k, 0.0)) for k, v in peak.items()}
                 print(f"  {how:10s} run {i}: {done}/{planned} viewpoints, {sim:.0f} s robot time in {scan_wall:.1f} s "
