@@ -65,13 +65,15 @@ def _median_time(fn, repeats: int = 3) -> float:
 def association_vs_size(sizes: list[int], rng: np.random.Generator) -> Curve:
     from bench_spectral import raw_scene, viewpoints
 
-    from prospect_flow.spectral.association import ConeAssociator, delaunay_reference
+    from prospect_flow.spectral.association import ConeAssociator, delaunay_reference, load_kernel
 
     curve = Curve("association_vs_points", "cloud points", "seconds per query")
     tips, axes = viewpoints(100, rng)
+    kernel = load_kernel()  # the compiled kernel throughout (the default answers with numpy while numba loads)
+    delaunay_reference(raw_scene(1000, rng), tips[0], axes[0], DEPTH)  # scipy's first call is no query's cost
     for n in sizes:
         cloud = raw_scene(n, rng)
-        assoc = ConeAssociator(cloud)
+        assoc = ConeAssociator(cloud, kernel=kernel)
         assoc.query_many(tips, axes, DEPTH)  # the grid built, the kernel loaded
         curve.add("ConeAssociator (query_many, warm)", n, _median_time(lambda a=assoc: a.query_many(tips, axes, DEPTH))
                   / len(tips))
@@ -84,11 +86,11 @@ def association_vs_size(sizes: list[int], rng: np.random.Generator) -> Curve:
 def association_vs_views(counts: list[int], rng: np.random.Generator, points: int) -> Curve:
     from bench_spectral import raw_scene, viewpoints
 
-    from prospect_flow.spectral.association import ConeAssociator, delaunay_reference
+    from prospect_flow.spectral.association import ConeAssociator, delaunay_reference, load_kernel
 
     curve = Curve("association_vs_viewpoints", "viewpoints", "seconds")
     cloud = raw_scene(points, rng)
-    assoc = ConeAssociator(cloud)
+    assoc = ConeAssociator(cloud, kernel=load_kernel())
     tips, axes = viewpoints(max(counts), rng)
     assoc.query_many(tips[:10], axes[:10], DEPTH)
     paper = statistics.median(_median_time(lambda i=i: delaunay_reference(cloud, tips[i], axes[i], DEPTH), 1)
@@ -129,9 +131,9 @@ def recorder(sizes: list[int], tmp: Path, budget_bytes: int) -> Curve:
     curve = Curve("recorder_vs_size", "message bytes", "messages per second")
     for size in sizes:
         n = int(min(200_000, max(40, budget_bytes // size)))
-        rates = [recorder_over_zenoh(tmp / f"r{size}.mcap", size, n)[0] for _ in range(3)]
+        rates = [recorder_over_zenoh(tmp / f"r{size}.mcap", size, n).rate for _ in range(3)]
         curve.add("recorder over Zenoh", size, statistics.median(rates))
-        curve.add("mcap's own writer", size, statistics.median(raw_writer(tmp / f"w{size}.mcap", size, n)
+        curve.add("mcap's own writer", size, statistics.median(raw_writer(tmp / f"w{size}.mcap", size, n)[0]
                                                                for _ in range(3)))
     return curve
 

@@ -51,13 +51,14 @@ def _identity(rrd: Path) -> tuple[str, str]:
         return reader.recordings()[0].recording_id, names[-1][0]
 
 
-def _until(condition, *, timeout_s: float = 20.0, what: str):
-    """Poll `condition` until it returns something truthy: the gRPC server writes what it got on its own thread."""
+def _until(condition, *, timeout_s: float = 60.0, what: str, detail=None):
+    """Poll `condition` until it returns something truthy: the gRPC server writes what it got on its own thread
+    (slowly on a loaded machine); `detail()` says what was there when it timed out."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = condition()
         if value or time.monotonic() > deadline:
-            assert value, f"timed out waiting for {what}"
+            assert value, f"timed out waiting for {what}" + (f": {detail()}" if detail is not None else "")
             return value
         time.sleep(0.1)
 
@@ -88,7 +89,8 @@ def test_a_scan_streamed_live_holds_what_its_rrd_holds(tmp_path, grpc_server):
     assert res.finished and res.view == tmp_path / "scan" / "scan.rrd"
     assert not any("Rerun" in line for line in lines), lines
     rrd_rows = _rows(res.view)
-    live_rows = _until(lambda: (rows := _rows(received)) == rrd_rows and rows, what="the live stream to arrive")
+    live_rows = _until(lambda: (rows := _rows(received)) == rrd_rows and rows, what="the live stream to arrive",
+                       detail=lambda: f"received {dict(_rows(received))}, the .rrd holds {dict(rrd_rows)}")
     assert live_rows == rrd_rows  # the same entities, row for row
     # the 4D cloud grows by one row per acquisition, on both
     assert rrd_rows["/world/cloud4d"] == rrd_rows["/world/footprint"] == res.acquisitions > 5

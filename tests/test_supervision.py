@@ -51,6 +51,11 @@ def _document(tmp_path: Path, scan_id: str, *, realtime: float = 10) -> Path:
     return path
 
 
+def _default_stop_signals() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 class Scan:
     """`prospect scan` in a child process: its output read on threads, its children remembered (and
     whatever is left of them killed when the test ends)."""
@@ -61,9 +66,12 @@ class Scan:
         command = [*CLI, "scan", "--config", str(config), "--out", str(self.out), *extra]
         if background:
             command = ["bash", "-c", 'trap "" INT; exec "$@"', "bash", *command]
+        # the stop signals at their defaults, whatever this test run inherited (under nohup SIGHUP is ignored,
+        # and a scan keeps an inherited ignore: the `background` case shows that on purpose)
         self.proc = subprocess.Popen(command,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                                     text=True, env={k: v for k, v in os.environ.items() if k != SUPERVISOR_ENV})
+                                     text=True, env={k: v for k, v in os.environ.items() if k != SUPERVISOR_ENV},
+                                     preexec_fn=_default_stop_signals)
         self.stdout: list[str] = []
         self.stderr: list[str] = []
         self.up = threading.Event()
