@@ -1,4 +1,5 @@
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -7,6 +8,15 @@ from pathlib import Path
 import pytest
 
 import prospect_flow  # noqa: F401  (first: it pins the floating point before numpy loads, _determinism.py)
+
+# The suite stops its child processes with SIGINT and SIGHUP, and a prospect process keeps a stop signal it
+# inherits as ignored (nohup, a script's background job: whoever started it chose so). So the suite's own
+# children start with both at their defaults however the suite was started: a caught signal is reset to
+# SIG_DFL across exec, an ignored one would stay ignored.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+if signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 ROOT = Path(__file__).resolve().parent.parent
 
