@@ -89,7 +89,12 @@ def test_a_scan_streamed_live_holds_what_its_rrd_holds(tmp_path, grpc_server):
     assert res.finished and res.view == tmp_path / "scan" / "scan.rrd"
     assert not any("Rerun" in line for line in lines), lines
     rrd_rows = _rows(res.view)
-    live_rows = _until(lambda: (rows := _rows(received)) == rrd_rows and rows, what="the live stream to arrive",
+    # the recorder's last Health is written into its file as it closes, after the stream: only the .rrd has it
+    rrd_rows = Counter({k: v for k, v in rrd_rows.items() if not k.startswith("/health/recorder/")})
+    def _live() -> Counter:
+        return Counter({k: v for k, v in _rows(received).items() if not k.startswith("/health/recorder/")})
+
+    live_rows = _until(lambda: (rows := _live()) == rrd_rows and rows, what="the live stream to arrive",
                        detail=lambda: f"received {dict(_rows(received))}, the .rrd holds {dict(rrd_rows)}")
     assert live_rows == rrd_rows  # the same entities, row for row
     # the 4D cloud grows by one row per acquisition, on both
