@@ -3,6 +3,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -74,3 +76,16 @@ def demo_recording(tmp_path_factory) -> Path:
     )
     assert proc.returncode == 0, proc.stderr
     return out / "demo.mcap"
+
+
+def wait_until(condition, *, timeout_s: float, what: str, poll_s: float = 0.05, detail=None):
+    """Block until `condition()` returns something truthy (returned), for what no event announces: a file
+    another process writes, a wall-clock world settling; a one-line AssertionError after `timeout_s`, with
+    `detail()` if given."""
+    deadline = time.monotonic() + timeout_s
+    tick = threading.Event()  # never set: the wait between two looks at the condition
+    while not (value := condition()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"waited {timeout_s:g} s for {what}" + (f": {detail()}" if detail else ""))
+        tick.wait(poll_s)
+    return value

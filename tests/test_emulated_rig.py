@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from prospect_flow.drivers.dynamixel import DynamixelBus
 from prospect_flow.drivers.emulators.remote import EmulatorClient, RemoteObject
@@ -64,7 +65,8 @@ def test_the_servo_driver_moves_the_worlds_servos(rig):
                           config.stewart)  # 4 mm up
         bus.write_goal_ticks(goal)
         emulator.servo_chain.wait_for(lambda: emulator.servo_chain.goal_writes, 2.0, "the goal write")
-        time.sleep(max(0.0, (world.servos_settled_ns - time.time_ns()) / 1e9) + 0.05)
+        wait_until(lambda: time.time_ns() >= world.servos_settled_ns + 50_000_000, timeout_s=10,
+                   what="the servos to settle on the wall clock")
         present = bus.read_present_ticks()
         assert np.all(np.abs(present - start) > 20)
         reference = sim_world(config, seed=0)  # the same goal on the pure sim: the same backlash, the same ticks
@@ -98,7 +100,8 @@ def test_the_seabreeze_driver_integrates_the_worlds_radiometry(rig):
         backend.place_reference("dark")
         dark = spec.capture(3).mean(axis=0)
         emulator.run(lambda: emulator.world.switch_lamps(True))
-        time.sleep(1.0)  # the filament warms up on the wall clock
+        wait_until(lambda: emulator.world.lamp_emission_940(time.time_ns()) >= 0.99, timeout_s=10,
+                   what="the filament to warm up on the wall clock")
         backend.place_reference("white")
         white = spec.capture(3).mean(axis=0)
         assert white.mean() > 5 * dark.mean()  # the emulated operator showed the tile, then capped the fiber

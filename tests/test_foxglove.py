@@ -8,6 +8,7 @@ import struct
 import time
 
 import pytest
+from conftest import wait_until
 from websockets.sync.client import connect
 
 from prospect_flow import topics
@@ -175,7 +176,7 @@ def test_every_message_of_a_replayed_recording_reaches_a_subscribed_client_with_
         subs = {i: c for i, c in enumerate(channels.values())}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": c["id"]}
                                                                  for i, c in subs.items()]}))
-        time.sleep(0.5)  # the server takes the subscriptions
+        wait_until(lambda: all(bridge.subscribed(t) for t in wanted), timeout_s=10, what="the subscriptions")
         for env in recorded:
             bus.publish_envelope(env)
         bus.run_until_idle()

@@ -11,6 +11,7 @@ import uuid
 from contextlib import contextmanager
 
 import pytest
+from conftest import wait_until
 
 from prospect_flow import topics
 from prospect_flow.apps.scan import run_scan
@@ -81,39 +82,56 @@ def _scan_under_way(h2: str, h3: str, out, *extra: str) -> subprocess.Popen:
         _in(h2, "scan", "--scene", "boulder", "--voxel", "0.05", "--camera-scale", "0.25", "--out", str(out),
             "--connect", ROUTER, *extra, "--launch-prefix", f"sim=ip netns exec {h3}"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while _acquisitions_so_far(out / "scan.mcap") < 3:
-        assert scan.poll() is None and time.monotonic() < deadline, scan.stderr.read()[-2000:]
-        time.sleep(0.1)
+    def under_way() -> bool:
+        assert scan.poll() is None, scan.stderr.read()[-2000:]
+        return len(_recorded_so_far(out / "scan.mcap", topics.ACQUISITION.key)) >= 3
+
+    wait_until(under_way, timeout_s=120, what="three acquisitions", poll_s=0.1)
     return scan
 
 
-def _cut_sim_host(h1: str, seconds: float) -> None:
-    """Take h3's link down at the router for `seconds` (the outage itself), then bring it back."""
+def _cut_sim_host(h1: str, until, what: str) -> None:
+    """Take h3's link down at the router until `until()` holds (the outage itself), then bring it back."""
     links = subprocess.run(["ip", "-n", h1, "-o", "link"], capture_output=True, text=True, check=True).stdout
     link = next(n for n in links.split("\n") if "a2@" in n).split(":")[1].strip().split("@")[0]
     _ip("-n", h1, "link", "set", link, "down")
-    time.sleep(seconds)
-    _ip("-n", h1, "link", "set", link, "up")
+    try:
+        wait_until(until, timeout_s=60, what=what, poll_s=0.1)
+    finally:
+        _ip("-n", h1, "link", "set", link, "up")
 
 
-def _acquisitions_so_far(path) -> int:
-    """Acquisitions in a recording still being written (read record by record, no footer needed)."""
+def _recorded_so_far(path, topic: str) -> list:
+    """The messages on `topic` of a recording still being written (read record by record, no footer
+    needed; salvage.MessageRec: log_time, data)."""
     from prospect_flow.runtime.recording.salvage import ChannelRec, MessageRec, salvage
 
     if not path.exists():
-        return 0
+        return []
     channel = None
-    n = 0
+    found = []
     try:
         for rec in salvage(path):
-            if isinstance(rec, ChannelRec) and rec.topic == topics.ACQUISITION.key:
+            if isinstance(rec, ChannelRec) and rec.topic == topic:
                 channel = rec.id
             elif isinstance(rec, MessageRec) and rec.channel_id == channel:
-                n += 1
+                found.append(rec)
     except Exception:
-        return 0
-    return n
+        return found
+    return found
+
+
+def _silent_for(path, topic: str, seconds: float) -> bool:
+    """Nothing on `topic` recorded for the last `seconds` of wall time (the recorder's log time)."""
+    heard = _recorded_so_far(path, topic)
+    return bool(heard) and time.time_ns() - heard[-1].log_time >= seconds * 1e9
+
+
+def _waiting_for_sim(path) -> bool:
+    """The sequencer said it waits for the sim (it saw the sim's session drop)."""
+    return any(p.state == pb.SCAN_WAITING and p.node == "sim"
+               for p in map(pb.ScanProgress.FromString,
+                            (m.data for m in _recorded_so_far(path, topics.SCAN_PROGRESS.key))))
 
 
 def _log(path):
@@ -153,7 +171,9 @@ def test_link_loss_between_hosts_loses_and_duplicates_nothing(hosts, tmp_path):
     out = tmp_path / "lossy"
     with _router(h1):
         scan = _scan_under_way(h2, h3, out)
-        _cut_sim_host(h1, 3.0)  # the sim's host drops off the network
+        # the sim's host drops off the network for 3 s, within the lease
+        _cut_sim_host(h1, lambda: _silent_for(out / "scan.mcap", topics.HEALTH.key_for("sim"), 3.0),
+                      "3 s without the sim's heartbeats")
         stdout, stderr = scan.communicate(timeout=240)
         assert scan.returncode in (0, 3), stderr[-3000:]
     acquisitions, events, health, sim_arrivals = _log(out / "scan.mcap")
@@ -175,7 +195,9 @@ def test_outage_longer_than_the_lease_reconnects_and_the_scan_resumes(hosts, tmp
     out = tmp_path / "cut"
     with _router(h1, "--zenoh-config", str(lease)):
         scan = _scan_under_way(h2, h3, out, "--zenoh-config", str(lease))
-        _cut_sim_host(h1, 6.0)  # three leases
+        # three leases without the sim's heartbeats, and the sequencer waiting for it
+        _cut_sim_host(h1, lambda: _silent_for(out / "scan.mcap", topics.HEALTH.key_for("sim"), 6.0)
+                      and _waiting_for_sim(out / "scan.mcap"), "three leases of silence and the sequencer waiting")
         stdout, stderr = scan.communicate(timeout=240)
         assert scan.returncode == 0, stderr[-3000:]
     acquisitions, events, health, _ = _log(out / "scan.mcap")

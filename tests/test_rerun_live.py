@@ -9,7 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import warnings
 from collections import Counter
 from pathlib import Path
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun.chunk as rc
-from conftest import ROOT, free_port, spawn, wait_for_line
+from conftest import ROOT, free_port, spawn, wait_for_line, wait_until
 
 from prospect_flow import topics
 from prospect_flow.apps.cli import main
@@ -51,16 +50,9 @@ def _identity(rrd: Path) -> tuple[str, str]:
         return reader.recordings()[0].recording_id, names[-1][0]
 
 
-def _until(condition, *, timeout_s: float = 60.0, what: str, detail=None):
-    """Poll `condition` until it returns something truthy: the gRPC server writes what it got on its own thread
-    (slowly on a loaded machine); `detail()` says what was there when it timed out."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value or time.monotonic() > deadline:
-            assert value, f"timed out waiting for {what}" + (f": {detail()}" if detail is not None else "")
-            return value
-        time.sleep(0.1)
+def _until(condition, *, what: str, detail=None):
+    """The gRPC server writes what it got on its own thread (slowly on a loaded machine)."""
+    return wait_until(condition, timeout_s=60.0, what=what, detail=detail)
 
 
 @pytest.fixture

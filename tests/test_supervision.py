@@ -18,7 +18,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from conftest import ROOT
+from conftest import ROOT, wait_until
 
 from prospect_flow import topics
 from prospect_flow.apps import graph
@@ -197,10 +197,7 @@ def _recorded(path: Path, topic: str) -> int:
 
 
 def _until(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"waited {timeout:g} s for {what}"
-        time.sleep(0.2)
+    wait_until(condition, timeout_s=timeout, what=what, poll_s=0.2)
 
 
 def _check_stopped_in_order(out: Path, signame: str, *, cloud: bool) -> None:
@@ -485,11 +482,20 @@ def test_a_stop_signal_delivered_to_another_thread_still_stops_the_main_threads_
     """The kernel may deliver a process-directed SIGTERM (the parent-death one) to any thread: Zenoh's.
     A bare Event.wait() in the main thread would never run the handler; Stop.wait polls."""
     code = textwrap.dedent("""
-        import signal, threading, time
+        import signal, sys, threading, time
         from prospect_flow.runtime.supervisor import stop_on_signals
         stop = stop_on_signals()
+        main = threading.main_thread().ident
+        def waiting() -> bool:  # the main thread is blocked inside Stop.wait
+            frame = sys._current_frames().get(main)
+            while frame is not None:
+                if frame.f_code.co_name == "wait" and "supervisor" in frame.f_code.co_filename:
+                    return True
+                frame = frame.f_back
+            return False
         def other():
-            time.sleep(0.3)
+            while not waiting():
+                threading.Event().wait(0.01)
             signal.pthread_kill(threading.get_ident(), signal.SIGTERM)  # to this thread, not the main one
         threading.Thread(target=other).start()
         t = time.monotonic()

@@ -101,6 +101,12 @@ class FoxgloveBridge:
         channel.log(env.payload, log_time=env.stamp_ns if env.stamp_ns > 0 else None)
         self.forwarded[env.topic] += 1
 
+    def subscribed(self, topic: str) -> bool:
+        """Whether a client (a sink) takes `topic`'s channel now; False before the channel exists."""
+        with self._lock:
+            channel = self._channels.get(topic)
+        return channel is not None and channel.has_sinks()
+
     def close(self) -> None:
         for s in self._subs:
             s.close()
