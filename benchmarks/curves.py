@@ -25,7 +25,6 @@ import csv
 import statistics
 import sys
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
+from bench_kinematics import median_time  # noqa: E402
 
 DEPTH = 0.035  # d + ε of bench_spectral
 
@@ -53,15 +53,6 @@ class Curve:
         return float(np.polyfit(np.log(pts[:, 0]), np.log(pts[:, 1]), 1)[0]) if len(pts) > 1 else float("nan")
 
 
-def _median_time(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def association_vs_size(sizes: list[int], rng: np.random.Generator) -> Curve:
     from bench_spectral import raw_scene, viewpoints
 
@@ -75,9 +66,9 @@ def association_vs_size(sizes: list[int], rng: np.random.Generator) -> Curve:
         cloud = raw_scene(n, rng)
         assoc = ConeAssociator(cloud, kernel=kernel)
         assoc.query_many(tips, axes, DEPTH)  # the grid built, the kernel loaded
-        curve.add("ConeAssociator (query_many, warm)", n, _median_time(lambda a=assoc: a.query_many(tips, axes, DEPTH))
-                  / len(tips))
-        paper = [_median_time(lambda i=i, c=cloud: delaunay_reference(c, tips[i], axes[i], DEPTH), 1)
+        warm = median_time(lambda a=assoc: a.query_many(tips, axes, DEPTH), 3)
+        curve.add("ConeAssociator (query_many, warm)", n, warm / len(tips))
+        paper = [median_time(lambda i=i, c=cloud: delaunay_reference(c, tips[i], axes[i], DEPTH), 1)
                  for i in range(3)]
         curve.add("paper: Delaunay find_simplex", n, statistics.median(paper))
     return curve
@@ -93,10 +84,11 @@ def association_vs_views(counts: list[int], rng: np.random.Generator, points: in
     assoc = ConeAssociator(cloud, kernel=load_kernel())
     tips, axes = viewpoints(max(counts), rng)
     assoc.query_many(tips[:10], axes[:10], DEPTH)
-    paper = statistics.median(_median_time(lambda i=i: delaunay_reference(cloud, tips[i], axes[i], DEPTH), 1)
+    paper = statistics.median(median_time(lambda i=i: delaunay_reference(cloud, tips[i], axes[i], DEPTH), 1)
                               for i in range(3))
     for v in counts:
-        curve.add("ConeAssociator.query_many", v, _median_time(lambda v=v: assoc.query_many(tips[:v], axes[:v], DEPTH)))
+        batch = median_time(lambda v=v: assoc.query_many(tips[:v], axes[:v], DEPTH), 3)
+        curve.add("ConeAssociator.query_many", v, batch)
         curve.add("paper: per-query median x viewpoints", v, paper * v)
     return curve
 
@@ -118,10 +110,10 @@ def scans(voxels: list[float], tmp: Path) -> tuple[Curve, Curve]:
                 return sum(1 for _ in r.messages())
 
         n = read()
-        t = _median_time(lambda r=res.recording, v=voxel: reprocess_recording(
+        t = median_time(lambda r=res.recording, v=voxel: reprocess_recording(
             r, tmp / f"re-{v:g}.mcap", ["planner", "calibrator", "annotator"]), 2)
         replay.add("reprocessing planner+calibrator+annotator", n, t)
-        replay.add("plain read of the file", n, _median_time(read))
+        replay.add("plain read of the file", n, median_time(read, 3))
     return scan, replay
 
 

@@ -318,7 +318,7 @@ def cmd_sweep(args) -> int:
 def cmd_view(args) -> int:
     """A recording, or the bus (--live), in a Rerun viewer (spawned, or --viewer URL), or an .rrd (--save); where
     no viewer can open, one line and FILE.rrd beside the recording."""
-    from prospect_flow.viz.rerun_live import NoViewer, open_command, run_live, viewer_sink
+    from prospect_flow.viz.rerun_live import NoViewer, no_viewer_line, open_command, run_live, viewer_sink
     from prospect_flow.viz.rerun_view import build_view
 
     if args.live:
@@ -352,8 +352,7 @@ def cmd_view(args) -> int:
                 raise ConfigError(f"no Rerun viewer can open here ({e}) and {where} exists: open it with "
                                   f"{open_command(where)}, or give --force to rebuild it") from None
             stats = build_view(args.file, where, force=args.force)
-            print(f"prospect: no Rerun viewer can open here ({e}); wrote {where} — open it with "
-                  f"{open_command(where)}", file=sys.stderr)
+            print(no_viewer_line(str(e), [where]), file=sys.stderr)
         else:
             where = args.viewer or "the Rerun viewer"
             stats = build_view(args.file, viewer=sink)

@@ -193,11 +193,9 @@ def run_scan(
     if view:
         _views(result, log=log)
     if no_viewer:
-        from prospect_flow.viz.rerun_live import open_command
+        from prospect_flow.viz.rerun_live import no_viewer_line
 
-        where = (f"wrote {', '.join(map(str, result.views))} — open it with {open_command(result.view)}"
-                 if result.view is not None else "no .rrd was written")
-        log(f"prospect: no Rerun viewer can open here ({no_viewer}); {where}")
+        log(no_viewer_line(no_viewer, result.views))
     return result
 
 

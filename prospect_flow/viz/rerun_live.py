@@ -27,8 +27,8 @@ from prospect_flow.errors import ConfigError, ProspectError
 from prospect_flow.runtime.bus.base import Envelope
 from prospect_flow.viz.rerun_view import ViewFeed, ViewStats, blueprint, new_recording
 
-__all__ = ["DEFAULT_PORT", "LiveView", "NoViewer", "close_stream", "open_command", "run_live", "viewer_executable",
-           "viewer_sink"]
+__all__ = ["DEFAULT_PORT", "LiveView", "NoViewer", "close_stream", "no_viewer_line", "open_command", "run_live",
+           "viewer_executable", "viewer_sink"]
 
 DEFAULT_PORT = 9876  # the Rerun viewer's own default gRPC port
 SPAWN_TIMEOUT_S = 20.0
@@ -62,6 +62,14 @@ def open_command(rrd: Path) -> str:
     except ValueError:
         pass
     return f"{exe} {rrd}"
+
+
+def no_viewer_line(reason: str, rrds) -> str:
+    """The one line said where no viewer can open: why, and the .rrd files written instead (none: say so)."""
+    rrds = list(rrds)
+    where = (f"wrote {', '.join(map(str, rrds))} — open it with {open_command(rrds[0])}" if rrds
+             else "no .rrd was written")
+    return f"prospect: no Rerun viewer can open here ({reason}); {where}"
 
 
 def _no_display() -> str:
