@@ -22,7 +22,9 @@ Health says what it wrote to disk (`processed`), why it stopped (`error`) and th
 disk (`disk_free_bytes`); its silence is noticed from the other nodes' heartbeats. When it is silent,
 stalled (receiving, writing nothing), failing or below ``min_free_mb`` of free disk, the scan pauses —
 SCAN_WAITING (node "recorder", SKIP_RECORDER), lamps off, the platform to its safe pose — and the
-viewpoint is retried once a recorder writes again (a restarted recorder writes a new file segment);
+viewpoint is retried once a recorder writes again (a restarted recorder writes a new file segment),
+after every viewpoint acquired before the pause whose Acquisition the recorder had not yet reported in
+its file (`Unwritten`: Health.topic_counts counts what is in the file);
 after ``resume_timeout`` heartbeats without one the scan is aborted with SKIP_RECORDER. With no
 node heartbeats (an in-process scan) nothing could restart the recorder: the scan is aborted at once.
 """
@@ -202,6 +204,31 @@ class RecorderWatch:
         return ""
 
 
+class Unwritten:
+    """The viewpoints acquired whose Acquisition (each viewpoint's last sample) the recorder has not yet
+    reported in its file. A recorder's Health counts, per topic, the messages whose chunk is in the file
+    (`topic_counts`, over all the segments that recorder process wrote); a count lower than the last one is
+    another recorder, whose file holds none of them: nothing still unwritten is then taken as written."""
+
+    def __init__(self) -> None:
+        self.viewpoints: list[pb.Viewpoint] = []
+        self.count = 0  # Acquisitions the recorder last reported in its file
+
+    def acquired(self, viewpoint: pb.Viewpoint) -> None:
+        self.viewpoints.append(viewpoint)
+
+    def on_recorder(self, health: pb.Health) -> None:
+        n = health.topic_counts.get(topics.ACQUISITION.key, 0)
+        if n >= self.count:
+            del self.viewpoints[: n - self.count]
+        self.count = n
+
+    def take(self) -> list[pb.Viewpoint]:
+        """The viewpoints to acquire again (in the order they were acquired); none is left unwritten."""
+        taken, self.viewpoints = self.viewpoints, []
+        return taken
+
+
 @dataclass
 class Step:
     """Publish `outputs`, then wait until `accept` has taken `count` replies (or none to wait for)."""
@@ -297,7 +324,7 @@ class Sequencer(Node):
         self.bodies = EndEffectorBodies.from_geometry(self.geometry)
         self.skips: Counter[int] = Counter()
         self.viewpoint: int | None = None  # the viewpoint being acquired
-        self.last_done: pb.Viewpoint | None = None  # acquired last (again after a recorder loss)
+        self.unwritten = Unwritten()  # acquired, not yet in the recorder's file (again after a recorder loss)
         self.failing: StepFailed | None = None  # why it is being skipped (a contact reported meanwhile replaces it)
 
     # -- the node ------------------------------------------------------------------------------
@@ -323,6 +350,8 @@ class Sequencer(Node):
             return []
         expired = None
         if topics.intersects(topics.HEALTH.key, topic):
+            if msg.source == "recorder":
+                self.unwritten.on_recorder(msg)
             was = self.watchdog.recorder.trouble()
             if self.watchdog.on_health(msg):
                 budget = self.step.heartbeats if self.step and self.step.heartbeats else self.params.heartbeat_timeout
@@ -522,17 +551,16 @@ class Sequencer(Node):
             trouble = self.watchdog.recorder.trouble()
             if trouble:  # nothing is acquired that would not be recorded
                 yield from self._wait_for_recorder(vp.index, trouble)
-                yield from self._reacquire_last(vp)
+                yield from self._reacquire_unwritten(vp)
             for attempt in (1, 2):
                 try:
                     yield from self._viewpoint(vp)
-                    self.last_done = vp
                     return
                 except RecorderLost as e:
                     if attempt == 2:
                         raise _Abort(pb.SKIP_RECORDER, f"{e.why} (again, at viewpoint {vp.index})") from None
                     yield from self._wait_for_recorder(vp.index, e.why)
-                    yield from self._reacquire_last(vp)
+                    yield from self._reacquire_unwritten(vp)
                 except DeviceLost as e:
                     if attempt == 2:
                         raise
@@ -556,17 +584,16 @@ class Sequencer(Node):
         finally:
             self.viewpoint = None
 
-    def _reacquire_last(self, current: pb.Viewpoint) -> Generator[Step, list, None]:
-        """After a recorder came back: acquire the viewpoint done last before it went again — its samples
-        may have been in the chunk the old recorder never wrote, or published while none ran."""
-        last, self.last_done = self.last_done, None
-        if last is None:
-            return
-        self.summary["done"] -= 1  # done again below: counted once
-        yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=last.index, node="recorder",
-                                   detail=f"acquiring viewpoint {last.index} again: its samples may not have "
-                                          "reached the disk")])
-        yield from self._acquire(last)
+    def _reacquire_unwritten(self, current: pb.Viewpoint) -> Generator[Step, list, None]:
+        """After a recorder came back: acquire again each viewpoint acquired before it went whose samples
+        the old recorder had not reported in its file — in the chunk it never wrote, or published while
+        none ran (`current`, not acquired yet or interrupted, is acquired by the caller after them)."""
+        for vp in self.unwritten.take():
+            self.summary["done"] -= 1  # done again below: counted once
+            yield Step([self._progress(pb.SCAN_ACQUIRING, viewpoint=vp.index, node="recorder",
+                                       detail=f"acquiring viewpoint {vp.index} again: its samples are not in "
+                                              "the recorder's file")])
+            yield from self._acquire(vp)
         self.viewpoint = current.index
 
     def _wait_for(self, node: str, viewpoint: int) -> Generator[Step, list, None]:
@@ -664,6 +691,7 @@ class Sequencer(Node):
         acquisition.arm_pose.CopyFrom(arm.pose)
         to_pose(*measured, out=acquisition.stewart_pose)
         self.summary["done"] += 1
+        self.unwritten.acquired(vp)
         done = self._progress(pb.SCAN_VIEWPOINT_DONE, viewpoint=vp.index, correction=correction,
                               detail="; ".join(notes))
         yield Step([(topics.ACQUISITION.key, acquisition), done])

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from nodes.sequencer import Params, RecorderWatch
+from nodes.sequencer import Params, RecorderWatch, Unwritten
 from prospect_flow import topics
 from prospect_flow.apps import graph
 from prospect_flow.apps.scan import scan_document
@@ -48,6 +48,36 @@ def test_the_recorder_watch_tells_silence_stalls_failures_and_a_full_disk():
     assert w.trouble() == "100 MiB free on the recording's disk, below the 256 MiB margin"
     w.on_health(_health("recorder", received=6, processed=5, error="No space left on device", segment="a.1.mcap"))
     assert w.trouble() == "the recorder stopped writing: No space left on device"
+
+
+def _counted(acquisitions: int, segment: str = "scan.mcap") -> pb.Health:
+    h = _health("recorder", segment=segment)
+    h.topic_counts[topics.ACQUISITION.key] = acquisitions
+    return h
+
+
+def test_the_viewpoints_whose_acquisition_the_recorder_has_not_written_are_the_ones_acquired_again():
+    """Every viewpoint acquired since the recorder last reported its Acquisition in the file — not only the
+    last one (a recorder killed mid-scan is noticed heartbeats later: several viewpoints can be done by then)."""
+    vps = [pb.Viewpoint(index=i) for i in range(6)]
+    u = Unwritten()
+    for vp in vps[:3]:
+        u.acquired(vp)
+    u.on_recorder(_counted(2))  # 0 and 1 are in the file
+    assert [v.index for v in u.viewpoints] == [2]
+    for vp in vps[3:5]:
+        u.acquired(vp)
+    u.on_recorder(_counted(3))  # and 2
+    # killed now: 3 and 4 acquired, never reported; the restarted recorder's file has no Acquisition yet
+    u.on_recorder(_counted(0, "scan.1.mcap"))
+    assert [v.index for v in u.take()] == [3, 4] and u.take() == []
+    for vp in (vps[3], vps[4], vps[5]):
+        u.acquired(vp)
+    u.on_recorder(_counted(2, "scan.1.mcap"))
+    assert [v.index for v in u.viewpoints] == [5]
+    # the same recorder after a full disk: its counts go on over segments; a higher count confirms more
+    u.on_recorder(_counted(3, "scan.2.mcap"))
+    assert u.viewpoints == []
 
 
 def test_the_lifeline_parameters_are_checked():
@@ -106,8 +136,9 @@ def test_a_failing_recorder_pauses_the_scan_which_goes_on_when_one_writes_again(
         if msg.state == pb.SCAN_VIEWPOINT_DONE and msg.header.viewpoint_index == 1 and not failed:
             failed.append(msg)
             bus.publish(topics.HEALTH.key_for("sim"), _health("sim"))
-            bus.publish(topics.HEALTH.key_for("recorder"), _health(
-                "recorder", received=1, processed=1, error="No space left on device", segment="scan.mcap"))
+            failing = _health("recorder", received=1, processed=1, error="No space left on device", segment="scan.mcap")
+            failing.topic_counts[topics.ACQUISITION.key] = 1  # viewpoint 0's is in the file, 1's is not
+            bus.publish(topics.HEALTH.key_for("recorder"), failing)
         if msg.state == pb.SCAN_WAITING:
             bus.publish(topics.HEALTH.key_for("recorder"), _health(
                 "recorder", received=1, processed=1, disk_free_bytes=10**12, segment="scan.1.mcap"))
@@ -120,9 +151,9 @@ def test_a_failing_recorder_pauses_the_scan_which_goes_on_when_one_writes_again(
     resumed, again = progress[progress.index(waiting) + 1: progress.index(waiting) + 3]
     assert resumed.state == pb.SCAN_ACQUIRING and resumed.node == "recorder"
     assert "writes again to scan.1.mcap" in resumed.detail
-    # the viewpoint done last before the recorder failed is acquired again: its samples may be lost
+    # the viewpoint acquired before the recorder failed whose Acquisition it had not written is acquired again
     assert again.state == pb.SCAN_ACQUIRING and again.header.viewpoint_index == 1
-    assert again.detail.startswith("acquiring viewpoint 1 again")
+    assert again.detail == "acquiring viewpoint 1 again: its samples are not in the recorder's file"
     # lamps off and the safe pose were sent with the pause, before anything else moved
     at = log.index((topics.SCAN_PROGRESS.key, waiting))
     assert log[at + 1][0] in (topics.STEWART_TARGET.key, topics.LAMP_STATE.key)

@@ -445,8 +445,11 @@ def test_a_recorder_killed_mid_scan_is_restarted_and_nothing_after_the_restart_i
     assert max(before, default=0) < 1.0
     feasible = {v.index for v in plan.viewpoints if v.feasible}
     assert set(observer.acquisitions.values()) == feasible  # all acquired
-    assert len(lost_viewpoints) <= 2  # the unflushed chunk's, and one acquired before the pause
-    # the sequencer acquires the viewpoint done last before the pause again: every one is in the recording
+    # the sequencer acquires again every viewpoint whose Acquisition the old recorder had not reported in
+    # its file (the unflushed chunk's, those done before the silence was noticed): every one is recorded
+    again = {p.header.viewpoint_index for p in observer.progress
+             if p.state == pb.SCAN_ACQUIRING and p.detail.endswith("its samples are not in the recorder's file")}
+    assert set(lost_viewpoints) <= again
     recorded_viewpoints = {e.decode().header.viewpoint_index for s in segments
                            for e in _messages(s, topics.ACQUISITION.key)}
     assert recorded_viewpoints == feasible, sorted(feasible - recorded_viewpoints)
