@@ -11,7 +11,7 @@ import pytest
 from prospect_flow.drivers.protocols import Arm, DepthCamera, ServoBus, Spectrometer, ToFLampBoard, ToFReading
 from prospect_flow.errors import ConfigError, DriverError, UnreachablePoseError
 from prospect_flow.kinematics.metrics import pose_error_stats
-from prospect_flow.kinematics.rotations import euler_zyx_to_matrix
+from prospect_flow.kinematics.rotations import Pose, euler_zyx_to_matrix
 from prospect_flow.kinematics.stewart import (
     PoseBox,
     StewartGeometry,
@@ -325,3 +325,40 @@ def test_the_rig_is_a_world_with_devices_and_takes_its_geometry():
     assert rig.clock is rig.world.clock and rig.scene is rig.world.scene
     with pytest.raises(TypeError):
         SimRig(SimRigConfig(n_points=150_000))  # no default geometry
+
+
+def test_the_arm_takes_its_joints_along_the_path_as_the_planner_checks_them():
+    """A Cartesian move's joints follow the path (each step's closed-form solution nearest the one before,
+    every 5 mm), not the solution nearest the joints at the segment's start: near the shoulder singularity
+    the two differ. This move, from a 1 cm boulder scan, ends 0.45 rad apart in the shoulder pan the two
+    ways; the sim once took the second, the planner checked the first, and the approach after it drove
+    the upper arm into the rock."""
+    from prospect_flow.planning.motions import segment_poses
+    from prospect_flow.planning.viewpoints import arm_model
+
+    rig = rig_for("boulder")
+    arm = arm_model()
+    q0 = np.array([-0.59625649410808, -3.21226202197411, 2.84445987784383, -1.88370402515960, -1.57605400279123,
+                   -3.07086553708833])
+    poses = [(np.array([0.09803766722073, 0.06904318462654, 0.24029766466172]),
+              np.array([[0.60830986952130, 0.60154384914443, 0.51778769799937],
+                        [0.79267081659049, -0.49364509557188, -0.35775340130261],
+                        [0.04039899960076, 0.62806012226086, -0.77711543779346]])),
+             (np.array([0.08058160392878, 0.08942134323325, 0.22894160396388]),
+              np.array([[0.51932694533499, 0.59239770026094, 0.61592571676671],
+                        [0.84503667989856, -0.46336985445246, -0.26683588141540],
+                        [0.12732844723414, 0.65905488596191, -0.74123823688115]]))]
+    poses = [(t, np.linalg.qr(r)[0] * np.sign(np.diag(np.linalg.qr(r)[1]))) for t, r in poses]  # exactly orthonormal
+    start = Pose(*arm.forward(q0))
+    rig.world.place_tool(start, q0)
+    move = rig.arm.plan_path(poses)
+    assert move.contact is None
+    q, at = q0, (start.translation, start.rotation)
+    for pose in poses:  # the planner's model of the move (planning.motions.plan_route)
+        ts, rs, _ = segment_poses(at, pose, step_m=0.005, step_rad=0.05)
+        qs, reached = arm.solve_along(ts, rs, q)
+        assert reached.all()
+        q, at = qs[-1], pose
+    np.testing.assert_allclose(move.joints_rad, q, atol=1e-6)
+    nearest = arm.solve_along(np.array([t for t, _ in poses]), np.array([r for _, r in poses]), q0)[0][-1]
+    assert abs(nearest[0] - q[0]) > 0.4  # the other way ends on another branch

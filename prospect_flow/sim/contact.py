@@ -92,6 +92,11 @@ class Segment:
         length = float(np.linalg.norm(self._delta))
         self.steps = max(1, math.ceil(length / step_m), math.ceil(self._angle / step_rad))
 
+    @property
+    def turn_rad(self) -> float:
+        """How far the rotation turns along the segment (rad)."""
+        return self._angle
+
     def at(self, f: float) -> Pose:
         """The pose a fraction `f` (0..1) of the way (0 and 1: `a` and `b` themselves)."""
         if f <= 0.0:

@@ -14,7 +14,7 @@ import numpy as np
 
 from prospect_flow.drivers.protocols import ToFReading
 from prospect_flow.errors import DriverError, GoalRefusedError, KinematicsError, UnreachablePoseError
-from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix, matrix_to_rotvec, rotvec_to_matrix
+from prospect_flow.kinematics.rotations import Pose, as_rotation_matrix, rotvec_to_matrix
 from prospect_flow.kinematics.stewart import N_LEGS, TICKS_PER_REV
 from prospect_flow.kinematics.tof import VL53L4CDStatus
 from prospect_flow.runtime.clock import NS_PER_S
@@ -540,10 +540,12 @@ class SimArm(_Device):
         UnreachablePoseError, nothing moved), each segment taking the time a move takes, the via poses
         passed without settling; where the tool ends up (repeatability included) and when.
 
-        The tool goes in straight segments (rotation slerped), checked against the scene's true surface
-        (sim.contact) at least every 5 mm and 0.05 rad with the arm's joints there (IK seeded from the
-        step before) and the platform as it stands. A move that would touch ends at its last clear pose,
-        when it reaches the contact (no settling), and carries the contact (`ArmMove.contact`)."""
+        The tool goes in straight segments (rotation slerped), with the arm's joints as a Cartesian move
+        (the UR's moveL) takes them: at least every 5 mm and 0.05 rad the closed-form solution nearest
+        the joints of the step before — the model the planner checks its paths with — and a segment the
+        arm cannot follow all the way is unreachable. Each step is checked against the scene's true
+        surface (sim.contact) with the platform as it stands. A move that would touch ends at its last
+        clear pose, when it reaches the contact (no settling), and carries the contact (`ArmMove.contact`)."""
         if len(poses) == 0:
             raise DriverError("move_path needs at least one pose")
         world, c = self._world, self._config
@@ -551,15 +553,15 @@ class SimArm(_Device):
         seconds = c.settle_s
         segments = []
         for translation, rotation in poses:
-            t, r, result = self._solve(translation, rotation, q)
-            distance = float(np.linalg.norm(t - current.translation))
-            turn = float(np.linalg.norm(matrix_to_rotvec(r @ current.rotation.T)))
-            joints = float(np.max(np.abs(result.q - q)))
-            segment_s = max(distance / c.speed_m_s, turn / c.angular_speed_rad_s, joints / math.pi)
+            t, r, _ = self._solve(translation, rotation, q)
+            segment = Segment(current, Pose(t, r))
+            joints = self._follow(segment, q)
+            segment_s = max(float(np.linalg.norm(t - current.translation)) / c.speed_m_s,
+                            segment.turn_rad / c.angular_speed_rad_s,
+                            float(np.max(np.abs(joints[-1] - q))) / math.pi)
             seconds += segment_s
-            end = Pose(t, r)
-            segments.append((current, end, segment_s))
-            q, current = result.q, end
+            segments.append((segment, joints, segment_s))
+            q, current = joints[-1], segment.b
         noise_t = self._rng.normal(0.0, c.repeatability_m, size=3)
         noise_r = self._rng.normal(0.0, c.repeatability_rad, size=3)
         stopped = self._first_contact(segments)
@@ -568,25 +570,36 @@ class SimArm(_Device):
         return ArmMove(Pose(current.translation + noise_t, rotvec_to_matrix(noise_r) @ current.rotation), q,
                        round(seconds * NS_PER_S))
 
-    def _first_contact(self, segments: list[tuple[Pose, Pose, float]]) -> ArmMove | None:
-        """The move along `segments` ((start, end, seconds) each) stopped at its first contact, or None."""
+    def _follow(self, segment: Segment, q: np.ndarray) -> np.ndarray:
+        """The joints (steps + 1, 6) at f = 0, 1/steps, ..., 1 along `segment` from joints `q` at its start;
+        UnreachablePoseError if the arm cannot follow it (no solution within the joint limits on the way)."""
+        arm = self._world.arm_model
+        poses = [segment.at(k / segment.steps) for k in range(1, segment.steps + 1)]
+        qs, reached = arm.solve_along(np.array([p.translation for p in poses]),
+                                      np.array([p.rotation for p in poses]), q)
+        if not reached.all():
+            k, to = int(np.argmin(reached)), np.round(segment.b.translation, 4).tolist()
+            raise UnreachablePoseError(
+                f"arm path unreachable: the arm cannot follow the straight line to {to} m "
+                f"({(k + 1) / segment.steps:.0%} along: no joint solution within limits); nothing moved")
+        return np.vstack([q[None], qs])
+
+    def _first_contact(self, segments: list[tuple[Segment, np.ndarray, float]]) -> ArmMove | None:
+        """The move along `segments` ((segment, its joints, seconds) each) stopped at its first contact, or None."""
         world = self._world
         arm, sweep = world.arm_model, world.sweep()
         platform, angles = world.platform_pose(), world.servo_angles()
-        q = world.arm_joints_rad
-        sweep.check(segments[0][0], platform, angles, arm_links=arm.links(q))  # where it starts
+        sweep.check(segments[0][0].a, platform, angles, arm_links=arm.links(segments[0][1][0]))  # where it starts
         elapsed_s = 0.0
-        for start, end, seconds in segments:
-            segment, joints = Segment(start, end), {0.0: q}
+        for segment, steps, seconds in segments:
+            joints = {k / segment.steps: q for k, q in enumerate(steps)}
 
             def at(f: float, segment: Segment = segment, joints: dict = joints):
-                nonlocal q
                 pose = segment.at(f)
-                # a few LM steps from the last step's joints: the branch the arm is on (a miss keeps the closest)
-                q = arm.inverse(pose.translation, pose.rotation, q0=q, restarts=0, position_tol=1e-4,
-                                rotation_tol=1e-3).q
-                joints[f] = q
-                return sweep.check(pose, platform, angles, arm_links=arm.links(q))
+                if f not in joints:  # between two steps (the contact's bisection): nearest the step before
+                    before = max(g for g in joints if g < f)
+                    joints[f] = arm.solve_along(pose.translation[None], pose.rotation[None], joints[before])[0][0]
+                return sweep.check(pose, platform, angles, arm_links=arm.links(joints[f]))
 
             found = first_contact(at, segment.steps)
             if found is not None:
