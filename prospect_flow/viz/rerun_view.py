@@ -298,13 +298,25 @@ class SceneLogger:
         count = np.asarray(cloud.count)
         seen = np.flatnonzero(count > 0)
         offsets, ids = cloud.contributors()
-        viewpoints = np.array([self.viewpoint_of.get(int(i), 0) for i in ids], dtype=np.uint32)
+        viewpoints = self._viewpoints(ids)
         # unobserved points have empty ranges: the observed points' offsets, and the end, describe their lists
         starts = np.append(offsets[seen], offsets[-1]).astype(np.int32)
         lists = pa.ListArray.from_arrays(pa.array(starts, pa.int32()), pa.array(viewpoints, pa.uint32()))
         colours = pseudo_colour(np.asarray(cloud.reflectance)[seen], cloud.wavelengths_nm, count[seen])
         self.log("/world/cloud4d", self.rr.Points3D(cloud.points[seen], colors=colours, radii=0.002),
                  self.rr.AnyValues(observations=count[seen].astype(np.uint32), viewpoints=lists))
+
+    def _viewpoints(self, ids: np.ndarray) -> np.ndarray:
+        """The viewpoint index of each acquisition id (0 for one not seen), as uint32 — vectorised: a row
+        looks up every observation so far, and a dense scan has hundreds of thousands."""
+        if not self.viewpoint_of:
+            return np.zeros(len(ids), dtype=np.uint32)
+        keys = np.fromiter(self.viewpoint_of, dtype=np.int64, count=len(self.viewpoint_of))
+        values = np.fromiter(self.viewpoint_of.values(), dtype=np.uint32, count=len(self.viewpoint_of))
+        order = np.argsort(keys, kind="stable")
+        keys, values = keys[order], values[order]
+        at = np.minimum(np.searchsorted(keys, ids), len(keys) - 1)
+        return np.where(keys[at] == ids, values[at], 0).astype(np.uint32)
 
     def spectral_cloud(self, msg: pb.SpectralCloud) -> None:
         """A whole 4D cloud (the annotator's answer at the end): shown only by a recording without associations
