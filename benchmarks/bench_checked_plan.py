@@ -33,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--target-s", type=float, default=3.0, help="the checked planning time aimed at")
     args = ap.parse_args()
     import open3d  # noqa: F401  (import cost is not planning time)
 
@@ -67,8 +68,10 @@ def main() -> None:
         print(f"run: unchecked {plain[-1]:.2f} s; checked {checked[-1]:.2f} s (preprocess + occupancy {t_occ:.2f} s, "
               f"+ plan {t_plan - t_occ:.2f} s, + order and paths {checked[-1] - t_plan:.2f} s)", flush=True)
     p, c = statistics.median(plain), statistics.median(checked)
-    print(f"1M-point raw cloud, 1 cm voxels: unchecked {p:.2f} s, checked {c:.2f} s ({c / p:.1f}x; target <= 3 s: "
-          f"{'met' if c <= 3 else 'MISSED'}); {last.n} viewpoints kept ({last.dropped} dropped), {last.kept} routed "
+    print(f"{args.points:,}-point raw cloud, 1 cm voxels: unchecked {p:.2f} s, checked {c:.2f} s "
+          f"({c / p:.1f}x; target <= {args.target_s:g} s: {'met' if c <= args.target_s else 'MISSED'}); "
+          f"{last.n} viewpoints kept "
+          f"({last.dropped} dropped), {last.kept} routed "
           f"({last.blocked} blocked, {last.poses} poses checked), coverage {last.coverage:.3f}")
 
 

@@ -183,13 +183,13 @@ def dense_scan(voxel: float, repeats: int) -> None:
 def big_cloud(points: int) -> None:
     print(f"\n[raw cloud, {points:,} points] each part in its own process")
     out, wall, peak = run_measured([sys.executable, str(HERE / "bench_checked_plan.py"), "--points", str(points),
-                                    "--repeats", "1"])
+                                    "--repeats", "1", "--target-s", "10"])
     print("  checked planning (bench_checked_plan.py):")
-    for line in out.strip().splitlines()[-4:]:
+    for line in out.strip().splitlines()[-2:]:
         print(f"    {line}")
     print(f"    process: {wall:.1f} s with scene generation; peak memory {max(peak.values()):.0f} MiB")
-    out, wall, peak = run_measured([sys.executable, str(HERE / "bench_spectral.py"), "--points", "10000",
-                                    "--ref-views", "2", "--big-points", str(points)])
+    out, wall, peak = run_measured([sys.executable, str(HERE / "bench_spectral.py"), "--big-only",
+                                    "--big-points", str(points)])
     print("  association (bench_spectral.py, big cloud):")
     for line in out.strip().splitlines():
         if line.strip():

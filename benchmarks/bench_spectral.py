@@ -52,6 +52,7 @@ class Config:
     loop_points: int = 20_000
     big_points: int = 10_000_000
     seed: int = 0
+    big_only: bool = False  # only the big cloud (bench_dense.py)
 
 
 def boulder(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -247,6 +248,9 @@ def planning(cfg: Config, rng: np.random.Generator) -> None:
 def main(cfg: Config) -> None:
     load_kernel()  # compile or load numba's cache before anything is timed
     rng = np.random.default_rng(cfg.seed)
+    if cfg.big_only:
+        big(cfg, rng)
+        return
     association("raw scene, ~1 pt/mm²", raw_scene(cfg.points, rng), cfg, rng)
     association("boulder only, ~6 pts/mm²", boulder(cfg.points, rng)[0], cfg, rng)
     planning(cfg, rng)
@@ -264,6 +268,7 @@ def parse_args() -> Config:
     parser.add_argument("--loop-points", type=int, default=defaults.loop_points)
     parser.add_argument("--big-points", type=int, default=defaults.big_points, help="0 skips the big cloud")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--big-only", action="store_true", help="only the big cloud's part (bench_dense.py)")
     return Config(**vars(parser.parse_args()))
 
 
