@@ -4,7 +4,11 @@ angles -> measured platform pose by FK.
 Nothing unreachable and nothing outside the tick window is ever published as a servo command: the
 refusal goes to `prospect/node/kinematics/error` (ERROR_UNREACHABLE_POSE) with every failing leg named.
 Nor is a pose whose straight path from the measured one leaves the workspace or jumps between IK
-branches (kinematics.stewart.path_reachable): the servos would swing through it on the way.
+branches (kinematics.stewart.path_reachable): the servos would swing through it on the way. The
+platform's play and dead-band can leave it standing up to ~1 cm off the pose commanded, and so just
+outside the modelled workspace (a ball joint at 30.9° of 30°, after a tilted correction): from there
+every path would fail at its first step and the platform could never be moved again. Its servos go
+from the goals last commanded, a pose checked when it was commanded: the path is then checked from it.
 """
 
 from __future__ import annotations
@@ -53,9 +57,11 @@ class Kinematics(Node):
             result = inverse_kinematics(translation, rotation, self.geometry)
             ticks = goal_ticks(result, self.geometry)
             if self.measured is not None:
-                path = path_reachable(self.measured, (translation, rotation), self.geometry)
+                path, start = path_reachable(self.measured, (translation, rotation), self.geometry), "measured"
+                if path.first_failure == 0 and self.last_pose is not None:  # it stands outside (module docstring)
+                    path, start = path_reachable(self.last_pose, (translation, rotation), self.geometry), "commanded"
                 if not path.reachable:
-                    raise KinematicsError(f"the path from the measured pose leaves the workspace: {path.reason}")
+                    raise KinematicsError(f"the path from the {start} pose leaves the workspace: {path.reason}")
         except KinematicsError as e:
             return self.error(pb.ERROR_UNREACHABLE_POSE, f"refused platform pose: {e}", target.header)
         self.commands += 1

@@ -14,6 +14,11 @@ A contact (prospect/safety/contact: a motion touched the scene and stopped short
 to its safe pose (moving while touching the rock could push into it), or fails the viewpoint it
 happened at with SKIP_CONTACT (``on_contact = "skip"``).
 
+Every arm move is checked again before it is sent (`_path_too_close`): along the path, with the platform
+where it was measured (the planner checked it with the platform at its planned pose, and the platform's
+play leaves it up to ~1 cm off that), the end effector keeps the plan's clearance from the planner's
+occupancy; a move that would not is not sent, and the viewpoint is skipped with SKIP_TOO_CLOSE.
+
 An e-stop engaged during the scan ends it: SCAN_ABORTED with SKIP_ESTOP, lamps off, nothing moved
 (the actuator nodes refuse motion while it is engaged).
 
@@ -40,12 +45,13 @@ import numpy as np
 from prospect_flow import topics
 from prospect_flow.errors import ConfigError, KinematicsError
 from prospect_flow.kinematics.chain import probe_in_base
-from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance
+from prospect_flow.kinematics.collision import EndEffectorBodies, ObjectOccupancy, clearance, clearances
 from prospect_flow.kinematics.rotations import Pose
 from prospect_flow.kinematics.stewart import neutral_pose
 from prospect_flow.kinematics.tof import match_surface
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
+from prospect_flow.planning.motions import segment_poses
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.clock import NS_PER_S
 from prospect_flow.runtime.config import Bound, check_settings, setting
@@ -326,6 +332,8 @@ class Sequencer(Node):
         self.viewpoint: int | None = None  # the viewpoint being acquired
         self.unwritten = Unwritten()  # acquired, not yet in the recorder's file (again after a recorder loss)
         self.failing: StepFailed | None = None  # why it is being skipped (a contact reported meanwhile replaces it)
+        self.arm_at: tuple[np.ndarray, np.ndarray] | None = None  # the tool, as the arm last said
+        self.platform_at: Pose | None = None  # the platform, as last measured
 
     # -- the node ------------------------------------------------------------------------------
     def on_message(self, topic, msg):
@@ -348,6 +356,10 @@ class Sequencer(Node):
         if topic == topics.OCCUPANCY.key:  # what a normal correction must keep clear of
             self.occupancy, self.clearance_m = ObjectOccupancy.from_message(msg), msg.clearance_m
             return []
+        if topic == topics.ARM_STATE.key:
+            self.arm_at = from_pose(msg.pose)
+        elif topic == topics.STEWART_MEASURED.key:
+            self.platform_at = Pose(*from_pose(msg.pose))
         expired = None
         if topics.intersects(topics.HEALTH.key, topic):
             if msg.source == "recorder":
@@ -706,7 +718,33 @@ class Sequencer(Node):
             return f"it would bring the {c.describe()} (clearance {self.clearance_m * 1e3:g} mm)"
         return ""
 
+    def _path_too_close(self, target, waypoints) -> str:
+        """Why the arm's path from where it stands through `waypoints` to `target`, with the platform where
+        it was measured, would break the plan's clearance, or "". The planner checked it with the platform
+        at its planned pose; its play and dead-band leave it up to ~1 cm off that (a 1 cm boulder scan
+        touched the table so). Moving away from a pose already inside the clearance is allowed as long
+        as nothing comes more than 0.5 mm closer than it (the arm's repeatability: where it says it
+        stands and the plan's next pose differ by about that). The arm's links do not depend on the
+        platform: the planner's check of them stands."""
+        if self.occupancy is None or self.arm_at is None or self.platform_at is None:
+            return ""
+        poses = [self.arm_at, *(from_pose(w) for w in waypoints), from_pose(target)]
+        floor = None
+        for segment, (a, b) in enumerate(zip(poses, poses[1:], strict=False)):
+            ts, rs, f = segment_poses(a, b, step_m=0.005, step_rad=0.05)
+            got = clearances(self.occupancy, self.bodies, ts, rs, self.platform_at, horizon_m=self.clearance_m + 1e-3)
+            if floor is None:
+                floor = min(self.clearance_m, got[0].distance_m - 5e-4)
+            k = min(range(len(got)), key=lambda j: got[j].distance_m)
+            if got[k].distance_m < floor:
+                return (f"with the platform as measured the arm's path would bring the {got[k].describe()} "
+                        f"(clearance {self.clearance_m * 1e3:g} mm; {f[k]:.0%} along segment {segment})")
+        return ""
+
     def _move_arm(self, target, waypoints, header: pb.Header):
+        unsafe = self._path_too_close(target, waypoints)
+        if unsafe:
+            raise StepFailed(pb.SKIP_TOO_CLOSE, f"arm move refused: {unsafe}")
         cmd = pb.ArmCommand(command_id=self._id())
         cmd.header.CopyFrom(header)
         cmd.target.CopyFrom(target)

@@ -181,3 +181,45 @@ def test_an_in_process_scan_short_of_disk_aborts_at_once(tmp_path):
                           "cannot restart its recorder")
     assert not [m for t, m in log if t == topics.ACQUISITION.key]
     assert not [m for t, m in log if t == topics.LAMP_STATE.key][-1].on
+
+
+def test_an_arm_move_that_the_measured_platform_would_bring_too_close_is_refused(tmp_path):
+    """Every arm move is checked again before it is sent, with the platform where it was measured (its
+    play leaves it up to ~1 cm off the planned pose: a 1 cm boulder scan touched the table so). Here an
+    occupancy with one cell where viewpoint 1's probe tip goes replaces the planner's after viewpoint 0:
+    its approach is refused (SKIP_TOO_CLOSE, nothing sent), and any other that would pass by it; the
+    scan goes on."""
+    import numpy as np
+
+    from prospect_flow.kinematics.collision import ObjectOccupancy
+    from prospect_flow.messages.geometry import from_pose
+
+    plans, sent = [], []
+
+    def on_progress(msg, bus):
+        if msg.state == pb.SCAN_VIEWPOINT_DONE and msg.header.viewpoint_index == 0 and not sent:
+            tip, _ = from_pose(plans[-1].viewpoints[1].probe_pose)
+            sent.append(ObjectOccupancy.from_cells(tip[None], 0.005))
+            bus.publish(topics.OCCUPANCY.key, sent[-1].to_message(pb.Header(), 0.005))
+
+    doc = scan_document(camera_scale=0.25).with_overrides({"sequencer": {"max_viewpoints": "4"}})
+    recording = tmp_path / "scan.mcap"
+    with graph.in_process(doc, recording) as group:
+        bus = group.bus
+        bus.subscribe(topics.PLAN.key, lambda env: plans.append(env.decode()))
+        bus.subscribe(topics.SCAN_PROGRESS.key, lambda env: on_progress(env.decode(), bus))
+        bus.publish(topics.SCAN_COMMAND.key, pb.ScanCommand(action=pb.SCAN_START, source="test_lifeline"))
+        group.pump()
+    assert sent
+    with RecordingReader(recording) as r:
+        progress = [m.envelope.decode() for m in r.messages([topics.SCAN_PROGRESS.key])]
+        arms = [m.envelope.decode() for m in r.messages([topics.ARM_COMMAND.key])]
+    skips = {p.header.viewpoint_index: p for p in progress if p.state == pb.SCAN_VIEWPOINT_SKIPPED}
+    assert 1 in skips and 0 not in skips
+    for i, skipped in skips.items():
+        assert skipped.skip == pb.SKIP_TOO_CLOSE
+        assert skipped.detail.startswith("arm move refused: with the platform as measured the arm's path would "
+                                         "bring the ")
+        target = from_pose(plans[-1].viewpoints[i].arm_pose)[0]
+        assert not any(np.allclose(from_pose(a.target)[0], target) for a in arms)  # its approach was never sent
+    assert progress[-1].state == pb.SCAN_FINISHED and progress[-1].done == 4 - len(skips)

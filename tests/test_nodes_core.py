@@ -68,6 +68,35 @@ def test_kinematics_measures_the_platform_pose_from_present_ticks():
     assert np.allclose(mr, r, atol=2e-2)
 
 
+def test_a_platform_left_just_outside_the_workspace_by_its_play_can_be_moved_back():
+    """From a 1 cm boulder scan: a tilted correction commanded, the servos' play and dead-band left the
+    platform with a ball joint at 30.9° of 30°, and every later pose was refused (its path failed at its
+    first step): 179 viewpoints skipped. The path is then checked from the pose last commanded."""
+    bus = InProcessBus()
+    _host("kinematics", bus)
+    got = _collect(bus, topics.SERVO_COMMAND.key, topics.NODE_ERROR.key_for("kinematics"))
+    corrected = (np.array([-0.01210891, 0.01520219, 0.0926059]),
+                 Rotation.from_matrix([[0.95434018, 0.06997078, 0.29041162], [0.01252266, 0.96195477, -0.27292161],
+                                       [-0.29845938, 0.26409679, 0.91715587]]).as_matrix())
+    bus.publish(topics.STEWART_TARGET.key, _target(*corrected, acq=1))
+    bus.publish(topics.SERVO_STATE.key, pb.ServoState(present_ticks=[1770, 2039, 2143, 2182, 2384, 1531]))
+    bus.run_until_idle()
+    (topic, _), = got
+    assert topic == topics.SERVO_COMMAND.key
+    from prospect_flow.kinematics.stewart import forward_kinematics
+    from prospect_flow.kinematics.stewart.path import path_reachable
+
+    stands = forward_kinematics(PUBLISHED.servos.to_angles(np.array([1770, 2039, 2143, 2182, 2384, 1531])), PUBLISHED,
+                                guess=corrected)
+    assert path_reachable(stands, neutral_pose(PUBLISHED), PUBLISHED).first_failure == 0  # it stands outside
+    bus.publish(topics.STEWART_TARGET.key, _target(*neutral_pose(PUBLISHED), acq=2))  # back to neutral
+    far = (neutral_pose(PUBLISHED)[0] + [0.0, 0.0, 0.08], neutral_pose(PUBLISHED)[1])
+    bus.publish(topics.STEWART_TARGET.key, _target(*far, acq=3))  # still refused: out of reach
+    bus.run_until_idle()
+    assert [(t, m.header.acquisition_id) for t, m in got[1:]] == [
+        (topics.SERVO_COMMAND.key, 2), (topics.NODE_ERROR.key_for("kinematics"), 3)]
+
+
 AT = np.array([0.3, 0.0, 0.0])  # the scene's centre: in the arm's reach, clear of its base
 
 

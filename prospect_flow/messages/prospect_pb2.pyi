@@ -78,6 +78,7 @@ class SkipReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SKIP_CONTACT: _ClassVar[SkipReason]
     SKIP_ESTOP: _ClassVar[SkipReason]
     SKIP_RECORDER: _ClassVar[SkipReason]
+    SKIP_TOO_CLOSE: _ClassVar[SkipReason]
 
 class Correction(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -147,6 +148,7 @@ SKIP_PLAN_FAILED: SkipReason
 SKIP_CONTACT: SkipReason
 SKIP_ESTOP: SkipReason
 SKIP_RECORDER: SkipReason
+SKIP_TOO_CLOSE: SkipReason
 CORRECTION_NONE: Correction
 CORRECTION_APPLIED: Correction
 CORRECTION_NO_SURFACE: Correction

@@ -192,7 +192,8 @@ def route(
     next viewpoint's pose for the approach. The state is carried along the route: `state` before the
     first path, then the one each kept path leaves at its viewpoint.
     `settling(k, i, stand_off)`: the least clearance (m) while the platform moves from viewpoint k's
-    pose to viewpoint i's with the tool at i's stand-off (None: not checked).
+    pose to viewpoint i's with the tool at i's stand-off (-inf: it cannot go straight there; None: not
+    checked).
     A viewpoint no clear path reaches from the last one kept is blocked and skipped."""
     sequence = list(range(len(tool_poses))) if order is None else [int(i) for i in order]
     kept: list[int] = []
@@ -207,7 +208,7 @@ def route(
                           arriving=lambda t, r, q, k=i: clearance_at(k, t, r, q), config=config, top_z_m=top_z_m,
                           reachable=reachable, state=state)
         if found is not None and settling is not None and settling(previous, i, found[0][-1]) < config.clearance_m:
-            found = None  # the platform's own move at the stand-off would come too close
+            found = None  # the platform's own move at the stand-off would come too close, or cannot be made
         if found is None:
             blocked.append(i)
             continue
@@ -231,9 +232,10 @@ def plan_route(
 ) -> Route:
     """The route of a plan's kept viewpoints: in travel order (`travel`; else the plan's), each with a
     clear path from the one before, the platform holding the pose it settled at (neutral before the
-    first), and the platform's own move at each stand-off clear too. Every checked pose is checked
-    with the arm there: its joints as a Cartesian move takes them — the UR3's closed-form IK, each
-    solution nearest the one before, from home before the first path and then from where the route
+    first), and the platform's own move at each stand-off clear too and one the kinematics node makes
+    (its straight path inside the workspace: else the viewpoint is blocked). Every
+    checked pose is checked with the arm there: its joints as a Cartesian move takes them — the UR3's
+    closed-form IK, each solution nearest the one before, from home before the first path and then from where the route
     left the arm (the joints a path ends with at its viewpoint are those the next starts from) — and
     its links' collision hulls. A pose the arm cannot reach, or where a joint turns more than
     `config.jump_rad` since the pose checked before (the arm flipping its configuration near a
@@ -243,6 +245,7 @@ def plan_route(
     from prospect_flow.kinematics.collision import clearance, clearances
     from prospect_flow.kinematics.rotations import Pose as RigidPose
     from prospect_flow.kinematics.stewart import neutral_pose
+    from prospect_flow.kinematics.stewart.path import path_reachable
     from prospect_flow.planning.ordering import travel_order
     from prospect_flow.planning.viewpoints import arm_model
 
@@ -266,8 +269,7 @@ def plan_route(
                          arm_links=arm.links_many(qs))
         return np.where(ok, [c.distance_m for c in got], -np.inf), qs[-1]
 
-    def settling(k: int, i: int, stand_off: Pose) -> float:
-        a, b = platforms[k] if k >= 0 else neutral, platforms[i]
+    def held_clear(stand_off: Pose, a: RigidPose, b: RigidPose) -> float:
         # the servos' path approximated by the pose's: translation and rotation (geodesic) at a constant rate
         d, _, _ = check_segment((a.translation, a.rotation), (b.translation, b.rotation),
                                 lambda ts, rs: np.array([clearance(occupancy, bodies, RigidPose(*stand_off),
@@ -275,6 +277,15 @@ def plan_route(
                                                          for t, r in zip(ts, rs, strict=True)]),
                                 step_m=config.step_m, step_rad=config.step_rad)
         return d
+
+    def straight(a: RigidPose, b: RigidPose) -> bool:  # the kinematics node refuses a path that is not
+        return path_reachable((a.translation, a.rotation), (b.translation, b.rotation), geometry).reachable
+
+    def settling(k: int, i: int, stand_off: Pose) -> float:
+        """The least clearance of the platform's straight move from k's pose to i's, a path the kinematics
+        node takes (inside the workspace and on one IK branch all the way); -inf if it is not."""
+        a, b = platforms[k] if k >= 0 else neutral, platforms[i]
+        return held_clear(stand_off, a, b) if straight(a, b) else -math.inf
 
     return route(tools, clearance_at, config=config, top_z_m=top_z_m, order=order, settling=settling,
                  state=np.array(UR3_HOME_RAD))
