@@ -16,8 +16,9 @@ happened at with SKIP_CONTACT (``on_contact = "skip"``).
 
 Every arm move is checked again before it is sent (`_path_too_close`): along the path, with the platform
 where it was measured (the planner checked it with the platform at its planned pose, and the platform's
-play leaves it up to ~1 cm off that), the end effector keeps the plan's clearance from the planner's
-occupancy; a move that would not is not sent, and the viewpoint is skipped with SKIP_TOO_CLOSE.
+play leaves it up to ~1 cm off that), the end effector stays `guard_m` from the planner's occupancy (the
+plan's clearance is the planning margin; its cells stand up to one cell proud of the surface, the table
+does not); a move that would not is not sent, and the viewpoint is skipped with SKIP_TOO_CLOSE.
 
 An e-stop engaged during the scan ends it: SCAN_ABORTED with SKIP_ESTOP, lamps off, nothing moved
 (the actuator nodes refuse motion while it is engaged).
@@ -104,6 +105,10 @@ class Params:
                                   unit=_BEATS, bound=_BEATS_BOUND)
     plan_timeout: int = setting(120, "wait this long for the camera frame and the plan", unit=_BEATS,
                                 bound=_BEATS_BOUND)
+    guard_m: float = setting(0.002, "the least distance an arm move may bring the end effector to the planner's "
+                             "occupancy with the platform as measured (the plan keeps its clearance at the planned "
+                             "pose; the platform's play eats into it)",
+                             bound=Bound(0, 0.05, why="the plan's clearance is 5 mm: a wider guard refuses its paths"))
     on_contact: str = setting("abort", "a contact during the scan: abort it (lamps off, nothing moves) | skip "
                               "the viewpoint", choices=ON_CONTACT)
     # the recorder's lifeline
@@ -720,25 +725,27 @@ class Sequencer(Node):
 
     def _path_too_close(self, target, waypoints) -> str:
         """Why the arm's path from where it stands through `waypoints` to `target`, with the platform where
-        it was measured, would break the plan's clearance, or "". The planner checked it with the platform
-        at its planned pose; its play and dead-band leave it up to ~1 cm off that (a 1 cm boulder scan
-        touched the table so). Moving away from a pose already inside the clearance is allowed as long
-        as nothing comes more than 0.5 mm closer than it (the arm's repeatability: where it says it
-        stands and the plan's next pose differ by about that). The arm's links do not depend on the
-        platform: the planner's check of them stands."""
+        it was measured, would come within `guard_m` of the occupancy, or "". The planner checked it with
+        the platform at its planned pose; its play and dead-band leave it up to ~1 cm off that (a 1 cm
+        boulder scan touched the table so; the default scans come within 3.4 mm of the occupancy so).
+        Moving away from a pose already inside the guard is allowed as long as nothing comes more than
+        0.5 mm closer than it (the arm's repeatability: where it says it stands and the plan's next pose
+        differ by about that). The arm's links do not depend on the platform: the planner's check of
+        them stands."""
         if self.occupancy is None or self.arm_at is None or self.platform_at is None:
             return ""
         poses = [self.arm_at, *(from_pose(w) for w in waypoints), from_pose(target)]
         floor = None
         for segment, (a, b) in enumerate(zip(poses, poses[1:], strict=False)):
             ts, rs, f = segment_poses(a, b, step_m=0.005, step_rad=0.05)
-            got = clearances(self.occupancy, self.bodies, ts, rs, self.platform_at, horizon_m=self.clearance_m + 1e-3)
+            got = clearances(self.occupancy, self.bodies, ts, rs, self.platform_at,
+                             horizon_m=self.params.guard_m + 1e-3)
             if floor is None:
-                floor = min(self.clearance_m, got[0].distance_m - 5e-4)
+                floor = min(self.params.guard_m, got[0].distance_m - 5e-4)
             k = min(range(len(got)), key=lambda j: got[j].distance_m)
             if got[k].distance_m < floor:
                 return (f"with the platform as measured the arm's path would bring the {got[k].describe()} "
-                        f"(clearance {self.clearance_m * 1e3:g} mm; {f[k]:.0%} along segment {segment})")
+                        f"(guard {self.params.guard_m * 1e3:g} mm; {f[k]:.0%} along segment {segment})")
         return ""
 
     def _move_arm(self, target, waypoints, header: pb.Header):

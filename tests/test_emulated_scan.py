@@ -53,14 +53,7 @@ def _viewpoints(path: Path) -> tuple[list[bytes], list[int]]:
 
 def test_the_emulated_rig_scan_finishes_and_passes_check(scans):
     emulated, _, sim = scans
-    assert emulated.planned == sim.planned and emulated.done + emulated.skipped == emulated.planned
-    # a viewpoint is skipped only where the sequencer refused the arm's approach: with the platform as
-    # measured (its play, through the servo emulator) the end effector would come inside the clearance
-    with RecordingReader(emulated.recording) as r:
-        skips = [p for p in (m.envelope.decode() for m in r.messages([topics.SCAN_PROGRESS.key]))
-                 if p.state == pb.SCAN_VIEWPOINT_SKIPPED]
-    assert len(skips) == emulated.skipped and all(p.skip == pb.SKIP_TOO_CLOSE for p in skips)
-    assert emulated.done >= 0.8 * emulated.planned
+    assert emulated.done == emulated.planned == sim.planned and emulated.skipped == 0
     violations, looked = check(emulated.recording)
     assert violations == [] and looked["acquisition_complete"] == emulated.done
     with RecordingReader(emulated.recording) as r:

@@ -287,14 +287,7 @@ def test_the_emulated_rigs_servo_and_tof_nodes_run_on_the_rig_host(hosts, tmp_pa
                                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             stdout, stderr = scan.communicate(timeout=400)
             assert scan.returncode == 0, stderr[-3000:]
-            # every planned viewpoint acquired, or refused before the arm moved (the platform as measured would
-            # break the clearance: test_emulated_scan), and nothing else
-            finished = re.search(r"scan finished: (\d+) viewpoints planned, (\d+) done, (\d+) skipped", stdout)
-            assert finished, stdout
-            planned, done, skipped = map(int, finished.groups())
-            too_close = re.search(r"(\d+) x sequencer: SKIP_TOO_CLOSE", stdout)
-            assert done + skipped == planned and skipped == (int(too_close.group(1)) if too_close else 0), stdout
-            assert done >= 0.8 * planned, stdout
+            assert re.search(r"scan finished: (\d+) viewpoints planned, \1 done, 0 skipped", stdout), stdout
         finally:
             for p in (scan, *started):
                 if p.poll() is None:
