@@ -176,9 +176,15 @@ def main() -> None:
             curves.extend(scans(voxels, Path(tmp)))
         if "recorder" in only:
             curves.append(recorder(msg_sizes, Path(tmp), 20_000_000 if args.quick else 160_000_000))
-    with open(args.out / "curves.csv", "w", newline="") as f:
+    table = args.out / "curves.csv"
+    kept = []  # --only: the other curves' rows of the last run stay
+    if args.only and table.exists():
+        with open(table, newline="") as f:
+            kept = [row for row in list(csv.reader(f))[1:] if row and row[0] not in {c.name for c in curves}]
+    with open(table, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["curve", "series", "x", "y", "exponent"])
+        w.writerows(kept)
         for c in curves:
             for label, pts in c.series.items():
                 k = c.exponent(label)
