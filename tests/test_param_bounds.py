@@ -68,6 +68,8 @@ BAD = [
     ("sequencer", "min_free_mb", 1e13, "must be at most 1048576"),
     ("sequencer", "min_free_mb", -1.0, "must not be negative"),
     ("sequencer", "recorder_silent", 0, "must be at least 1"),
+    ("sequencer", "guard_m", -0.001, "must not be negative"),
+    ("sequencer", "guard_m", 0.2, "must be at most 0.05 (the plan's clearance is 5 mm"),
     ("sim", "realtime", -1.0, "must not be negative, got -1.0"),
     ("sim", "realtime", 1e13, "must be at most 1000.0"),
     ("sim", "realtime", 1e-4, "0 (as fast as possible) or at least 0.01"),
