@@ -508,3 +508,19 @@ def test_a_stop_signal_delivered_to_another_thread_still_stops_the_main_threads_
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
     name, waited = out.stdout.split()
     assert name == "SIGTERM" and float(waited) < 2.0
+
+
+def test_a_node_that_does_not_end_after_its_stop_exits_anyway():
+    """exit_when_stuck: a process still running `grace_s` after its stop says so in one line and exits 1
+    (here the main thread sleeps on, as a handler that never returns would)."""
+    code = ("import threading, time\n"
+            "from prospect_flow.runtime.supervisor import exit_when_stuck\n"
+            "stop = threading.Event()\n"
+            "exit_when_stuck(stop, 'node stuck', grace_s=0.5)\n"
+            "stop.set()\n"
+            "time.sleep(30)\n")
+    t0 = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1 and time.monotonic() - t0 < 20
+    last = done.stderr.strip().splitlines()[-1]
+    assert last == "prospect: node stuck: still stopping 0.5 s after its stop: exiting now"

@@ -37,7 +37,8 @@ SUPERVISOR_ENV = "PROSPECT_SUPERVISOR_PID"  # in a group's children: the process
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 SIGNAL_POLL_S = 0.2
-_WATCH_S = 0.5  # how often a child without PR_SET_PDEATHSIG looks for its supervisor
+_WATCH_S = 0.5  # how often a child looks for its supervisor (besides PR_SET_PDEATHSIG, where there is one)
+STOP_GRACE_S = 20.0  # a node still running this long after its stop exits anyway (exit_when_stuck)
 RECORDER = "recorder"
 
 
@@ -147,15 +148,17 @@ def supervisor_env() -> str:
 
 def stop_with_supervisor(stop: threading.Event) -> None:
     """In a child of a ProcessGroup ($PROSPECT_SUPERVISOR_PID): set `stop` when the supervisor dies,
-    even by SIGKILL — at once on Linux (PR_SET_PDEATHSIG delivers SIGTERM, which a Stop handles), within
-    half a second elsewhere, behind a launch prefix or when started from another thread than the
-    supervisor's main one (a thread watching it). Outside a group: nothing."""
+    even by SIGKILL — at once on Linux (PR_SET_PDEATHSIG delivers SIGTERM, which a Stop handles), and
+    within half a second everywhere (a thread watching it: behind a launch prefix, when started from
+    another thread than the supervisor's main one, or when the signal's handler waits for a blocked
+    main thread). Outside a group: nothing."""
     pid, _, started_from = os.environ.get(SUPERVISOR_ENV, "").partition(":")
     if not pid.isdigit():
         return
     supervisor = int(pid)
     direct = os.getppid() == supervisor  # not so behind a launch prefix (ssh, sudo)
-    signalled = direct and not started_from and _parent_death_signal(signal.SIGTERM)
+    if direct and not started_from:
+        _parent_death_signal(signal.SIGTERM)
 
     def gone() -> bool:
         if direct:
@@ -171,8 +174,8 @@ def stop_with_supervisor(stop: threading.Event) -> None:
     if gone():
         stop.set()
         return
-    if signalled:
-        return
+    # even with the parent-death signal: the kernel may deliver it to another thread than the main one,
+    # whose handler then waits for the main thread to run Python again (it may be blocked on a lock)
 
     def watch() -> None:
         while not stop.wait(_WATCH_S):
@@ -209,10 +212,28 @@ class NodeProcess:
         self.host.close()
 
 
+def exit_when_stuck(stop: threading.Event, name: str, *, grace_s: float = STOP_GRACE_S) -> None:
+    """Once `stop` is set, give the process `grace_s` to end; still running then (a handler that does not
+    return, a bus close that waits on a peer that is gone), it says so on stderr in one line and exits
+    with status 1 — a node orphaned by a SIGKILLed scan never lingers (ROS 2 launch's sigterm_timeout,
+    enforced from inside because the launcher is gone)."""
+
+    def deadline() -> None:
+        stop.wait()
+        time.sleep(grace_s)
+        print(f"prospect: {name}: still stopping {grace_s:g} s after its stop: exiting now", file=sys.stderr,
+              flush=True)
+        os._exit(1)
+
+    threading.Thread(target=deadline, name="stop-deadline", daemon=True).start()
+
+
 def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> None:
     """Host one node over Zenoh until `stop` (or its supervisor's death), with a heartbeat once a second
-    and a last one on the way out."""
+    and a last one on the way out; a node that has not ended `STOP_GRACE_S` after its stop exits anyway
+    (exit_when_stuck). The recorder has no such deadline: it must close its file."""
     stop_with_supervisor(stop)
+    exit_when_stuck(stop, f"node {spec.name}")
     with ZenohBus(zenoh) as bus:
         proc = NodeProcess(spec, bus)
         try:
