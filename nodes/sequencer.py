@@ -37,6 +37,7 @@ node heartbeats (an in-process scan) nothing could restart the recorder: the sca
 
 from __future__ import annotations
 
+import itertools
 from collections import Counter
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
@@ -52,7 +53,7 @@ from prospect_flow.kinematics.stewart import neutral_pose
 from prospect_flow.kinematics.tof import match_surface
 from prospect_flow.messages import pb
 from prospect_flow.messages.geometry import from_pose, to_pose
-from prospect_flow.planning.motions import segment_poses
+from prospect_flow.planning.motions import MotionConfig, segment_poses
 from prospect_flow.rig.document import node_document
 from prospect_flow.runtime.clock import NS_PER_S
 from prospect_flow.runtime.config import Bound, check_settings, setting
@@ -734,18 +735,17 @@ class Sequencer(Node):
         them stands."""
         if self.occupancy is None or self.arm_at is None or self.platform_at is None:
             return ""
+        guard, step = self.params.guard_m, MotionConfig()  # checked as the planner checks: every 5 mm
         poses = [self.arm_at, *(from_pose(w) for w in waypoints), from_pose(target)]
-        floor = None
-        for segment, (a, b) in enumerate(zip(poses, poses[1:], strict=False)):
-            ts, rs, f = segment_poses(a, b, step_m=0.005, step_rad=0.05)
-            got = clearances(self.occupancy, self.bodies, ts, rs, self.platform_at,
-                             horizon_m=self.params.guard_m + 1e-3)
-            if floor is None:
-                floor = min(self.params.guard_m, got[0].distance_m - 5e-4)
-            k = min(range(len(got)), key=lambda j: got[j].distance_m)
+        start = clearance(self.occupancy, self.bodies, Pose(*poses[0]), self.platform_at, horizon_m=guard + 1e-3)
+        floor = min(guard, start.distance_m - 5e-4)
+        for segment, (a, b) in enumerate(itertools.pairwise(poses)):
+            ts, rs, f = segment_poses(a, b, step_m=step.step_m, step_rad=step.step_rad)
+            got = clearances(self.occupancy, self.bodies, ts, rs, self.platform_at, horizon_m=guard + 1e-3)
+            k = int(np.argmin([c.distance_m for c in got]))
             if got[k].distance_m < floor:
                 return (f"with the platform as measured the arm's path would bring the {got[k].describe()} "
-                        f"(guard {self.params.guard_m * 1e3:g} mm; {f[k]:.0%} along segment {segment})")
+                        f"(guard {guard * 1e3:g} mm; {f[k]:.0%} along segment {segment})")
         return ""
 
     def _move_arm(self, target, waypoints, header: pb.Header):

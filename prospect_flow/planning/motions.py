@@ -163,14 +163,12 @@ def safe_path(
 class Route:
     """The viewpoints in visiting order with the via poses into each: ``order`` (K,) indices of the
     viewpoints kept, ``paths`` their via poses (before the viewpoint's own pose), ``blocked`` the
-    indices no clear path reaches, ``states`` the state each path leaves at its viewpoint (plan_route:
-    the arm's joints there, as the route takes it)."""
+    indices no clear path reaches."""
 
     order: tuple[int, ...]
     paths: tuple[tuple[Pose, ...], ...]
     blocked: tuple[int, ...]
     checked: int  # poses checked along all paths
-    states: tuple[Any, ...] = ()
 
 
 def route(
@@ -199,7 +197,6 @@ def route(
     kept: list[int] = []
     paths: list[tuple[Pose, ...]] = []
     blocked: list[int] = []
-    states: list[Any] = []
     checked = 0
     for i in sequence:
         previous = kept[-1] if kept else -1
@@ -216,8 +213,7 @@ def route(
         checked += check.checked
         kept.append(i)
         paths.append(tuple(via))
-        states.append(state)
-    return Route(tuple(kept), tuple(paths), tuple(blocked), checked, tuple(states))
+    return Route(tuple(kept), tuple(paths), tuple(blocked), checked)
 
 
 def plan_route(
