@@ -10,6 +10,7 @@ segment (scan.mcap, scan.1.mcap, scan.2.mcap, ...)."""
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import socket
@@ -220,6 +221,9 @@ def exit_when_stuck(stop: threading.Event, name: str, *, grace_s: float = STOP_G
 
     def deadline() -> None:
         stop.wait()
+        # the backstop needs no GIL (faulthandler's own C thread): a native call that holds it cannot keep
+        # the process alive; it also writes where every thread was
+        faulthandler.dump_traceback_later(grace_s + 5.0, exit=True)
         time.sleep(grace_s)
         print(f"prospect: {name}: still stopping {grace_s:g} s after its stop: exiting now", file=sys.stderr,
               flush=True)
@@ -233,6 +237,8 @@ def run_node(spec: NodeSpec, *, zenoh: ZenohConfig, stop: threading.Event) -> No
     and a last one on the way out; a node that has not ended `STOP_GRACE_S` after its stop exits anyway
     (exit_when_stuck). The recorder has no such deadline: it must close its file."""
     stop_with_supervisor(stop)
+    if stop.is_set():
+        return  # the supervisor is gone already (killed while this process started): nothing to join
     exit_when_stuck(stop, f"node {spec.name}")
     with ZenohBus(zenoh) as bus:
         proc = NodeProcess(spec, bus)
